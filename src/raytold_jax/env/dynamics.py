@@ -1,0 +1,142 @@
+"""Ego kinematics (kinematic bicycle) and the crowd's social-force update (SPEC §1)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from raytold_jax.env.types import EnvParams
+
+
+def wrap_angle(angle: jax.Array) -> jax.Array:
+    """Wrap radians to [-pi, pi)."""
+    return (angle + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
+
+
+def sanitize_action(
+    action: jax.Array, ego: jax.Array, params: EnvParams
+) -> tuple[jax.Array, jax.Array]:
+    """Clip ``action = [accel m/s^2, steer rad]`` to its box; replace a non-finite one by braking.
+
+    A NaN/inf action becomes full braking towards standstill (|accel| <= accel_max, never past
+    zero speed) with zero steer. Returns ``(clean_action (2,), was_invalid ())``.
+    """
+    invalid = ~jnp.all(jnp.isfinite(action))
+    brake = jnp.stack(
+        [jnp.clip(-ego[3] / params.dt, -params.accel_max, params.accel_max), jnp.zeros_like(ego[3])]
+    )
+    bound = jnp.stack([params.accel_max, params.steer_max])
+    clipped = jnp.clip(jnp.where(invalid, 0.0, action), -bound, bound)
+    return jnp.where(invalid, brake, clipped), invalid
+
+
+def bicycle_step(ego: jax.Array, action: jax.Array, params: EnvParams) -> jax.Array:
+    """One Euler step of the kinematic bicycle, in SPEC's order (position uses the old speed).
+
+    ego (..., 4) = [x, y, heading, speed]; action (..., 2) = [accel, steer], already clipped.
+    """
+    x, y, heading, speed = ego[..., 0], ego[..., 1], ego[..., 2], ego[..., 3]
+    accel, steer = action[..., 0], action[..., 1]
+    x = x + speed * jnp.cos(heading) * params.dt
+    y = y + speed * jnp.sin(heading) * params.dt
+    heading = wrap_angle(heading + speed / params.wheelbase * jnp.tan(steer) * params.dt)
+    speed = jnp.clip(speed + accel * params.dt, params.v_min, params.v_max)
+    return jnp.stack([x, y, heading, speed], axis=-1)
+
+
+def _unit(v: jax.Array, eps: float = 1e-9) -> jax.Array:
+    return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), eps)
+
+
+def social_force(
+    pos: jax.Array,
+    vel: jax.Array,
+    pref_speed: jax.Array,
+    waypoints: jax.Array,
+    active: jax.Array,
+    params: EnvParams,
+) -> jax.Array:
+    """Deterministic part of the paper's three-force model, (N, 2) accelerations in m/s^2.
+
+    goal: (v_pref * e(wp - p) - v) / tau; walls: A_w exp(-(d_wall - r) / B_w) along the inward
+    normal of each of the four walls; others: A exp(-(|p_i - p_j| - 2r) / B) e(p_i - p_j) over
+    active j != i. Obstacles ignore the ego (so every planner meets the same crowd).
+    """
+    r = params.obstacle_radius
+    goal = (pref_speed[:, None] * _unit(waypoints - pos) - vel) / params.relaxation_time
+
+    # Gaps to the four walls; positive push inward.
+    def wall(gap: jax.Array) -> jax.Array:
+        return params.wall_strength * jnp.exp(-(gap - r) / params.wall_range)
+
+    fx = wall(pos[:, 0] - params.x_min) - wall(params.x_max - pos[:, 0])
+    fy = wall(pos[:, 1] - params.y_min) - wall(params.y_max - pos[:, 1])
+    walls = jnp.stack([fx, fy], axis=-1)
+
+    # x and y are kept apart: (N, N) planes vectorise far better on CPU than (N, N, 2).
+    dx = pos[:, None, 0] - pos[None, :, 0]
+    dy = pos[:, None, 1] - pos[None, :, 1]
+    dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
+    n = pos.shape[0]
+    pair = active[:, None] & active[None, :] & ~jnp.eye(n, dtype=bool)
+    # magnitude / dist turns (dx, dy) into the unit direction times the magnitude.
+    scale = jnp.where(
+        pair,
+        params.repulsion_strength * jnp.exp(-(dist - 2.0 * r) / params.repulsion_range) / dist,
+        0.0,
+    )
+    others = jnp.stack([jnp.sum(scale * dx, axis=1), jnp.sum(scale * dy, axis=1)], axis=-1)
+    return goal + walls + others
+
+
+def reflect(pos: jax.Array, vel: jax.Array, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+    """Mirror an obstacle that crossed a wall (its centre within r of it) back inside, flipping
+    the normal velocity to point inward."""
+    r = params.obstacle_radius
+    lo = jnp.stack([params.x_min + r, params.y_min + r])
+    hi = jnp.stack([params.x_max - r, params.y_max - r])
+    below, above = pos < lo, pos > hi
+    pos = jnp.where(below, 2.0 * lo - pos, jnp.where(above, 2.0 * hi - pos, pos))
+    # A reflection larger than the arena (impossible at capped speeds) still ends inside.
+    pos = jnp.clip(pos, lo, hi)
+    vel = jnp.where(below, jnp.abs(vel), jnp.where(above, -jnp.abs(vel), vel))
+    return pos, vel
+
+
+def crowd_step(
+    key: jax.Array,
+    pos: jax.Array,
+    vel: jax.Array,
+    pref_speed: jax.Array,
+    waypoints: jax.Array,
+    active: jax.Array,
+    params: EnvParams,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Advance the crowd by dt: social force + random force, speed cap, move, reflect, and draw a
+    new waypoint for each obstacle within ``waypoint_tolerance`` of its own.
+
+    Returns ``(pos, vel, waypoints)``, each (N, 2). Inactive slots do not move.
+    """
+    force_key, waypoint_key = jax.random.split(key)
+    noise = params.random_force_std * jax.random.normal(force_key, pos.shape)
+    accel = social_force(pos, vel, pref_speed, waypoints, active, params) + noise
+    new_vel = vel + accel * params.dt
+    cap = params.speed_cap_factor * pref_speed
+    speed = jnp.linalg.norm(new_vel, axis=-1)
+    new_vel = new_vel * jnp.minimum(1.0, cap / jnp.maximum(speed, 1e-9))[:, None]
+    new_pos, new_vel = reflect(pos + new_vel * params.dt, new_vel, params)
+    new_pos = jnp.where(active[:, None], new_pos, pos)
+    new_vel = jnp.where(active[:, None], new_vel, 0.0)
+
+    reached = jnp.linalg.norm(waypoints - new_pos, axis=-1) < params.waypoint_tolerance
+    fresh = sample_in_arena(waypoint_key, waypoints.shape[0], params)
+    waypoints = jnp.where(reached[:, None], fresh, waypoints)
+    return new_pos, new_vel, waypoints
+
+
+def sample_in_arena(key: jax.Array, n: int, params: EnvParams) -> jax.Array:
+    """(n, 2) points uniform in the arena shrunk by one obstacle radius."""
+    r = params.obstacle_radius
+    lo = jnp.stack([params.x_min + r, params.y_min + r])
+    hi = jnp.stack([params.x_max - r, params.y_max - r])
+    return jax.random.uniform(key, (n, 2), minval=lo, maxval=hi)
