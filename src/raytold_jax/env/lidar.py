@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 
 def beam_angles(heading: jax.Array, n_beams: int) -> jax.Array:
-    """World-frame beam angles heading + 2 pi i / n_beams, i = 0 along the heading, CCW. (n_beams,)"""
+    """(n_beams,) world-frame angles heading + 2 pi i / n_beams; i = 0 along the heading, CCW."""
     return heading + 2.0 * jnp.pi * jnp.arange(n_beams) / n_beams
 
 
@@ -24,7 +24,7 @@ def cast_rays(
     n_beams: int,
     max_range: float | jax.Array,
 ) -> tuple[jax.Array, jax.Array]:
-    """Cast ``n_beams`` beams from ``origin`` (2,) against discs of ``radius`` at ``centres`` (N, 2).
+    """Cast ``n_beams`` beams from ``origin`` (2,) at discs of ``radius`` at ``centres`` (N, 2).
 
     A beam stops at the first active disc it meets (occlusion) and reports that disc's
     world-frame velocity; a beam that hits nothing within ``max_range`` reports ``max_range`` and

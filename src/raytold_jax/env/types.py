@@ -68,7 +68,7 @@ class EnvParams:
     repulsion_strength: float = 3.0
     repulsion_range: float = 0.3
     random_force_std: float = 0.3  # m/s^2 per axis, drawn from the step key
-    # (choose) 10 m LiDAR range: SPEC's ~10 m; covers half the arena, beyond the 3 s horizon's reach.
+    # (choose) 10 m LiDAR range: SPEC's ~10 m; half the arena, beyond the 3 s horizon's reach.
     lidar_range: float = 10.0
     # Shapes and episode length (static).
     n_slots: int = struct.field(pytree_node=False, default=60)
