@@ -1,0 +1,1 @@
+"""Evaluation harness (SPEC §5): paired scenarios, metrics with Wilson intervals, Table II."""

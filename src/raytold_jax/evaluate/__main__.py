@@ -1,0 +1,3 @@
+from raytold_jax.evaluate.cli import main
+
+main()

@@ -1,0 +1,135 @@
+"""``python -m raytold_jax.evaluate``: run a method on a suite, write its JSON and the table."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from raytold_jax.env import EnvParams
+from raytold_jax.evaluate.metrics import summarize
+from raytold_jax.evaluate.runner import run_episodes
+from raytold_jax.evaluate.suites import SUITES, parse_seeds
+from raytold_jax.evaluate.table import write_table
+from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
+
+DEFAULT_CKPT = "checkpoints/raytold_cpu"
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A planner ready to run: ``plan(params, state, key)``, its parameters and its names."""
+
+    name: str
+    label: str
+    plan: Any
+    params: Any
+    config: PlannerConfig
+    ckpt: str | None
+
+
+def build_method(
+    method: str, alpha: float = 0.1, ckpt: str | None = None, env_params: EnvParams | None = None
+) -> Method:
+    """``mppi`` (no model) or ``raytold`` with mixture ratio ``alpha`` and the model at ``ckpt``."""
+    env_params = env_params or EnvParams()
+    if method == "mppi":
+        cfg = PlannerConfig()
+        return Method("mppi", "MPPI (Baseline)", make_plan(cfg, env_params), None, cfg, None)
+    if method == "raytold":
+        from raytold_jax.told import load_params
+
+        path = ckpt or DEFAULT_CKPT
+        params, model_cfg = load_params(path)
+        cfg = PlannerConfig(method="raytold", alpha=alpha)
+        plan = make_plan(cfg, env_params, model_cfg)
+        label = f"RAY-TOLD (α={alpha:g})"
+        return Method(f"raytold_a{alpha:g}", label, plan, params, cfg, str(path))
+    raise ValueError(f"unknown method {method!r}; choose 'mppi' or 'raytold'")
+
+
+def plan_latency(method: Method, obs: np.ndarray, repeats: int = 20) -> float:
+    """Median wall time (ms) of one jitted single-environment plan call."""
+    plan = jax.jit(method.plan)
+    state = init_plan_state(obs, method.config)
+    key = jax.random.PRNGKey(0)
+    jax.block_until_ready(plan(method.params, state, key))
+    times = []
+    for i in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(plan(method.params, state, jax.random.fold_in(key, i)))
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def evaluate(
+    method: Method, seeds: list[int], out_dir: Path, env_params: EnvParams | None = None
+) -> dict[str, Any]:
+    """Run, summarise, save ``out_dir/<name>.json`` and regenerate ``out_dir/table.md``."""
+    env_params = env_params or EnvParams()
+    episodes = run_episodes(
+        method.plan, method.params, seeds, env_params, method.config.horizon, desc=method.name
+    )
+    metrics = summarize(episodes, env_params.dt)
+    from raytold_jax.env import reset
+
+    first_obs, _ = reset(jax.random.PRNGKey(0), env_params)
+    metrics["plan_ms_single_env"] = plan_latency(method, first_obs)
+    metrics["wall_s"] = episodes["wall_s"]
+    metrics["env_steps"] = episodes["env_steps"]
+    metrics["ms_per_env_step_batched"] = 1e3 * episodes["wall_s"] / max(episodes["env_steps"], 1)
+    result = {
+        "method": method.name,
+        "label": method.label,
+        "planner_config": dataclasses.asdict(method.config),
+        "env_params": {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)},
+        "ckpt": method.ckpt,
+        "metrics": metrics,
+        "episodes": {
+            key: np.asarray(episodes[key]).tolist()
+            for key in (
+                "seed",
+                "outcome",
+                "steps",
+                "min_clearance",
+                "mean_clearance",
+                "path_length",
+            )
+        },
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1))
+    write_table(out_dir)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--method", default="raytold", choices=["mppi", "raytold"])
+    parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
+    parser.add_argument("--suite", default="paper", choices=sorted(SUITES))
+    parser.add_argument("--seeds", default=None, help="START:STOP instead of the suite's seeds")
+    parser.add_argument("--ckpt", default=None, help=f"model checkpoint (default {DEFAULT_CKPT})")
+    parser.add_argument("--results", default="results", help="results root folder")
+    args = parser.parse_args(argv)
+    seeds = parse_seeds(args.suite, args.seeds)
+    folder = Path(args.results) / (
+        args.suite if args.seeds is None else f"seeds_{args.seeds.replace(':', '-')}"
+    )
+    method = build_method(args.method, args.alpha, args.ckpt)
+    result = evaluate(method, seeds, folder)
+    m = result["metrics"]
+    print(
+        f"{method.label} on {len(seeds)} scenarios: success {100 * m['success']['rate']:.1f}% "
+        f"{[round(100 * x, 1) for x in m['success']['ci95']]}, collision "
+        f"{100 * m['collision']['rate']:.1f}%, timeout {100 * m['timeout']['rate']:.1f}%, "
+        f"safety margin {m['safety_margin']:.2f} m, plan {m['plan_ms_single_env']:.1f} ms/step "
+        f"-> {folder / (method.name + '.json')}"
+    )
+    print((folder / "table.md").read_text())

@@ -1,0 +1,41 @@
+"""Per-method metrics from episode records (SPEC §5)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from raytold_jax.env import OUTCOMES
+from raytold_jax.evaluate.stats import wilson_interval
+
+
+def summarize(episodes: dict[str, Any], dt: float = 0.1) -> dict[str, Any]:
+    """Rates with 95% Wilson intervals, safety margin, clearance, time to goal and path length.
+
+    ``episodes`` holds arrays ``outcome`` (names), ``steps``, ``min_clearance``,
+    ``mean_clearance`` and ``path_length``, one entry per episode.
+    safety_margin: mean over episodes of the episode's minimum distance to an obstacle surface (m);
+    mean_clearance: mean over episodes of the time-averaged clearance (m); time_to_goal (s) and
+    path_length (m) are averaged over successful episodes only (None without any).
+    """
+    outcome = np.asarray(episodes["outcome"])
+    n = len(outcome)
+    if n == 0:
+        raise ValueError("summarize: no episodes")
+    unknown = set(outcome.tolist()) - set(OUTCOMES)
+    if unknown:
+        raise ValueError(f"summarize: unknown outcomes {sorted(unknown)}")
+    metrics: dict[str, Any] = {"episodes": n}
+    for name in OUTCOMES:
+        count = int(np.sum(outcome == name))
+        low, high = wilson_interval(count, n)
+        metrics[name] = {"count": count, "rate": count / n, "ci95": [low, high]}
+    success = outcome == "success"
+    steps = np.asarray(episodes["steps"], float)
+    path = np.asarray(episodes["path_length"], float)
+    metrics["safety_margin"] = float(np.mean(episodes["min_clearance"]))
+    metrics["mean_clearance"] = float(np.mean(episodes["mean_clearance"]))
+    metrics["time_to_goal"] = float(np.mean(steps[success]) * dt) if success.any() else None
+    metrics["path_length"] = float(np.mean(path[success])) if success.any() else None
+    return metrics

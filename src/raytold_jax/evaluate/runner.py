@@ -1,0 +1,159 @@
+"""Run planners through seeded scenarios, vmapped across scenarios (SPEC §5).
+
+A scenario is fixed by its seed: the reset key and every env step key derive from it alone, and
+obstacles ignore the ego, so every method meets the same crowd.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from raytold_jax.env import OUTCOMES, EnvParams, reset, step
+from raytold_jax.planner import PlanState, init_plan_state, observe
+
+# Streams of the per-scenario key: reset, env steps, planner.
+_RESET, _ENV, _PLAN = 0, 1, 2
+
+
+def scenario_keys(seed: int | jax.Array) -> dict[str, jax.Array]:
+    base = jax.random.PRNGKey(seed)
+    return {
+        "reset": jax.random.fold_in(base, _RESET),
+        "env": jax.random.fold_in(base, _ENV),
+        "plan": jax.random.fold_in(base, _PLAN),
+    }
+
+
+def env_step_key(seed_keys: dict[str, jax.Array], t: jax.Array) -> jax.Array:
+    """The env key of step t of a scenario: the same for every method."""
+    return jax.random.fold_in(seed_keys["env"], t)
+
+
+def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record: bool) -> Callable:
+    """A jitted function advancing every unfinished scenario by ``chunk`` steps."""
+
+    def one_env_step(model_params, carry, keys, t):
+        env_state, plan_state, done, outcome, stats = carry
+        action, new_plan = plan(model_params, plan_state, jax.random.fold_in(keys["plan"], t))
+        obs, new_env, _, finished, info = step(env_step_key(keys, t), env_state, action, env_params)
+        new_plan = observe(new_plan, obs)
+        live = ~done
+        keep = lambda new, old: jax.tree.map(  # noqa: E731
+            lambda n, o: jnp.where(live, n, o), new, old
+        )
+        ended = jnp.stack([info[name] for name in OUTCOMES])
+        gap = info["clearance"]
+        moved = jnp.linalg.norm(new_env.ego[:2] - env_state.ego[:2])
+        stats = {
+            "steps": stats["steps"] + live,
+            "min_clearance": jnp.where(
+                live, jnp.minimum(stats["min_clearance"], gap), stats["min_clearance"]
+            ),
+            "sum_clearance": stats["sum_clearance"] + jnp.where(live, gap, 0.0),
+            "path_length": stats["path_length"] + jnp.where(live, moved, 0.0),
+        }
+        carry = (
+            keep(new_env, env_state),
+            keep(new_plan, plan_state),
+            done | finished,
+            jnp.where(live, ended, outcome),
+            stats,
+        )
+        trace = (new_env.ego, new_env.obstacle_pos, live) if record else None
+        return carry, trace
+
+    batched = jax.vmap(one_env_step, in_axes=(None, 0, 0, None))
+
+    @jax.jit
+    def run_chunk(model_params, carry, keys, t0):
+        def body(carry, t):
+            return batched(model_params, carry, keys, t)
+
+        return jax.lax.scan(body, carry, t0 + jnp.arange(chunk))
+
+    return run_chunk
+
+
+def run_episodes(
+    plan: Callable,
+    model_params: Any,
+    seeds: Sequence[int],
+    env_params: EnvParams | None = None,
+    horizon: int = 30,
+    chunk: int = 10,
+    record: bool = False,
+    progress: bool = True,
+    desc: str = "episodes",
+) -> dict[str, Any]:
+    """Run one episode per seed with ``plan`` until every episode has ended.
+
+    Returns numpy arrays keyed ``seed``, ``outcome`` (names from OUTCOMES), ``steps``,
+    ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` and, with
+    ``record``, ``ego`` (T, N, 4), ``obstacles`` (T, N, slots, 2), ``active`` (N, slots),
+    ``start_obstacles`` (N, slots, 2) and ``live`` (T, N).
+    """
+    env_params = env_params or EnvParams()
+    seeds_arr = jnp.asarray(np.asarray(seeds, dtype=np.int64), dtype=jnp.uint32)
+    keys = jax.vmap(scenario_keys)(seeds_arr)
+    obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], env_params)
+    plan_state = jax.vmap(lambda o: init_plan_state(o))(obs)
+    plan_state = PlanState(obs=plan_state.obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
+    n = len(seeds)
+    carry = (
+        env_state,
+        plan_state,
+        jnp.zeros(n, bool),
+        jnp.zeros((n, len(OUTCOMES)), bool),
+        {
+            "steps": jnp.zeros(n, jnp.int32),
+            "min_clearance": jnp.full(n, jnp.inf),
+            "sum_clearance": jnp.zeros(n),
+            "path_length": jnp.zeros(n),
+        },
+    )
+    start_obstacles = np.asarray(env_state.obstacle_pos)
+    active = np.asarray(env_state.active)
+    run_chunk = make_episode_chunk(plan, env_params, chunk, record)
+    traces = []
+    start = time.perf_counter()
+    t = 0
+    with tqdm(total=n, desc=desc, unit="ep", disable=not progress, leave=False) as bar:
+        while t < env_params.max_steps:
+            carry, trace = run_chunk(model_params, carry, keys, jnp.int32(t))
+            t += chunk
+            done = np.asarray(carry[2])
+            bar.n = int(done.sum())
+            bar.set_postfix(step=t, success=int(np.asarray(carry[3])[:, 0].sum()))
+            bar.refresh()
+            if record:
+                traces.append(jax.tree.map(np.asarray, trace))
+            if done.all():
+                break
+    wall = time.perf_counter() - start
+    outcome_flags = np.asarray(carry[3])
+    stats = jax.tree.map(np.asarray, carry[4])
+    if not (outcome_flags.sum(axis=1) == 1).all():
+        raise RuntimeError("run_episodes: an episode ended without exactly one outcome")
+    result = {
+        "seed": np.asarray(seeds, dtype=np.int64),
+        "outcome": np.asarray(OUTCOMES)[outcome_flags.argmax(axis=1)],
+        "steps": stats["steps"],
+        "min_clearance": stats["min_clearance"],
+        "mean_clearance": stats["sum_clearance"] / np.maximum(stats["steps"], 1),
+        "path_length": stats["path_length"],
+        "wall_s": wall,
+        "env_steps": int(stats["steps"].sum()),
+    }
+    if record:
+        ego, obstacles, live = (np.concatenate(parts) for parts in zip(*traces, strict=True))
+        result.update(
+            ego=ego, obstacles=obstacles, live=live, active=active, start_obstacles=start_obstacles
+        )
+    return result

@@ -1,0 +1,96 @@
+"""Planner configuration (SPEC §2, paper Table I)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+METHODS = ("mppi", "raytold")
+NUM_ANCHORS = 3  # the warm-start mean itself, braking, keep-going
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """MPPI / RAY-TOLD settings. Defaults are the paper's (Table I) plus the choices SPEC leaves
+    open, each with its reason.
+
+    Attributes:
+      method: "mppi" (physics rollouts only) or "raytold" (policy mixture + learned terminal value).
+      num_samples: K, rollouts per iteration.
+      horizon: H, steps of dt per rollout (30 = 3 s).
+      iterations: M, MPPI refinements per call.
+      temperature: lambda of the softmax weights exp(R / lambda).
+      gamma: discount of the running reward and of the terminal value (gamma ** H).
+      noise_std: (accel m/s^2, steer rad) standard deviation of the Gaussian perturbations.
+      alpha: RAY-TOLD mixture ratio; the first floor(alpha * K) samples are drawn around u^pi.
+      inflation: m added to the obstacle radius when rollouts measure clearance; covers the error
+        of constant-velocity prediction and of placing a hypothesis from a single beam.
+      anchor_samples: replace the last three samples by noise-free sequences: the current mean,
+        braking to a stop, and keep-going (zero acceleration, straight), so that following the
+        plan, stopping and holding course are always evaluated exactly (SPEC §6).
+      noise_correlation: beta of AR(1) noise over the horizon, eps_t = beta eps_{t-1} +
+        sqrt(1 - beta^2) eta_t (same per-step variance); 0 is the paper's white noise. Correlated
+        noise turns into whole arcs instead of a jitter that averages out over 3 s.
+    """
+
+    method: str = "mppi"
+    num_samples: int = 256
+    horizon: int = 30
+    iterations: int = 3
+    temperature: float = 1.0
+    gamma: float = 0.99
+    # (choose) (2.0, 0.5): wide enough to explore braking and full steering within one call.
+    noise_std: tuple[float, float] = (2.0, 0.5)
+    alpha: float = 0.0
+    inflation: float = 0.0
+    anchor_samples: bool = True
+    noise_correlation: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"PlannerConfig.method must be one of {METHODS}, got {self.method!r}")
+        for name in ("num_samples", "horizon", "iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"PlannerConfig.{name} must be a positive int, got {value!r}")
+        if not (math.isfinite(self.temperature) and self.temperature > 0):
+            raise ValueError(f"PlannerConfig.temperature must be > 0, got {self.temperature!r}")
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"PlannerConfig.gamma must be in (0, 1), got {self.gamma!r}")
+        if len(self.noise_std) != 2 or not all(math.isfinite(s) and s >= 0 for s in self.noise_std):
+            raise ValueError(
+                f"PlannerConfig.noise_std must be two finite values >= 0, got {self.noise_std!r}"
+            )
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ValueError(f"PlannerConfig.alpha must be in [0, 1], got {self.alpha!r}")
+        if self.alpha > 0 and self.method != "raytold":
+            raise ValueError("PlannerConfig.alpha > 0 needs method='raytold'")
+        if self.anchor_samples and self.num_samples - self.num_policy_samples < NUM_ANCHORS + 1:
+            raise ValueError(
+                f"PlannerConfig.num_samples ({self.num_samples}) leaves fewer than "
+                f"{NUM_ANCHORS + 1} samples around the mean after floor(alpha * K) policy samples "
+                "and the anchors; raise num_samples or lower alpha"
+            )
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise ValueError(
+                f"PlannerConfig.noise_correlation must be in [0, 1), got {self.noise_correlation!r}"
+            )
+        if not (math.isfinite(self.inflation) and self.inflation > -0.4):
+            raise ValueError(
+                f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}"
+            )
+
+    @property
+    def num_policy_samples(self) -> int:
+        """floor(alpha * K): samples drawn around the policy's action sequence."""
+        return int(math.floor(self.alpha * self.num_samples + 1e-9))
+
+    def replace(self, **changes) -> PlannerConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def paper_config(alpha: float | None = None) -> PlannerConfig:
+    """The paper's MPPI baseline (alpha None) or RAY-TOLD with the given alpha."""
+    if alpha is None:
+        return PlannerConfig()
+    return PlannerConfig(method="raytold", alpha=alpha)

@@ -1,0 +1,56 @@
+"""What the planners believe about the crowd: one hypothesis per beam that hit (SPEC §2)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from raytold_jax.env.lidar import beam_angles
+from raytold_jax.env.observation import split_observation
+from raytold_jax.env.types import EnvParams
+
+
+@struct.dataclass
+class Hypotheses:
+    """Obstacles inferred from one scan, at the time of the scan.
+
+    centres (B, 2) m and velocities (B, 2) m/s (world frame), valid (B,) bool: a beam that saw
+    nothing (range >= R_max) gives no hypothesis. Several beams on one obstacle give several
+    hypotheses, which is harmless for a minimum-distance cost.
+    """
+
+    centres: jax.Array
+    velocities: jax.Array
+    valid: jax.Array
+
+    def at(self, t: jax.Array | float) -> jax.Array:
+        """Constant-velocity centres after t seconds, (B, 2)."""
+        return self.centres + self.velocities * t
+
+
+def hypotheses_from_observation(obs: jax.Array, params: EnvParams) -> Hypotheses:
+    """centre = p + (range + r) * beam direction, velocity = the beam's hit velocity."""
+    parts = split_observation(obs, params.n_beams)
+    ego, ranges = parts["ego"], parts["ranges"]
+    angles = beam_angles(ego[2], params.n_beams)
+    direction = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
+    centres = ego[:2] + (ranges + params.obstacle_radius)[:, None] * direction
+    return Hypotheses(
+        centres=centres,
+        velocities=parts["hit_velocities"],
+        valid=ranges < params.lidar_range,
+    )
+
+
+def min_clearance(
+    positions: jax.Array, centres: jax.Array, valid: jax.Array, radius: float | jax.Array
+) -> jax.Array:
+    """Distance from each of ``positions`` (K, 2) to the nearest valid disc surface, (K,).
+
+    ``centres`` (B, 2) is shared by all K positions (the hypotheses at one time step).
+    """
+    dx = positions[:, None, 0] - centres[None, :, 0]
+    dy = positions[:, None, 1] - centres[None, :, 1]
+    dist = jnp.sqrt(dx * dx + dy * dy) - radius
+    return jnp.min(jnp.where(valid[None, :], dist, jnp.inf), axis=-1)

@@ -1,0 +1,238 @@
+"""MPPI and RAY-TOLD planning (SPEC §2, paper Algorithm 1) as one jittable ``plan`` function."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from raytold_jax.env.dynamics import bicycle_step, sanitize_action
+from raytold_jax.env.environment import out_of_bounds
+from raytold_jax.env.lidar import cast_rays
+from raytold_jax.env.observation import build_observation
+from raytold_jax.env.reward import reward_terms, total_reward
+from raytold_jax.env.types import EnvParams
+from raytold_jax.planner.config import NUM_ANCHORS, PlannerConfig
+from raytold_jax.planner.hypotheses import Hypotheses, hypotheses_from_observation, min_clearance
+
+
+@struct.dataclass
+class PlanState:
+    """What ``plan`` carries between calls.
+
+    obs (obs_size,): the latest observation (set it with ``observe`` before each call).
+    mean (H, 2): the last optimised action sequence [accel, steer]; shifted by one step at the
+    start of the next call (the warm start).
+    """
+
+    obs: jax.Array
+    mean: jax.Array
+
+
+def init_plan_state(obs: jax.Array, cfg: PlannerConfig | None = None) -> PlanState:
+    """A fresh planner state for observation ``obs`` (..., obs_size), zero mean action sequence."""
+    horizon = (cfg or PlannerConfig()).horizon
+    obs = jnp.asarray(obs, jnp.float32)
+    return PlanState(obs=obs, mean=jnp.zeros(obs.shape[:-1] + (horizon, 2), jnp.float32))
+
+
+def observe(state: PlanState, obs: jax.Array) -> PlanState:
+    """The same planner state with a new observation (the warm-start mean is kept)."""
+    return state.replace(obs=jnp.asarray(obs, jnp.float32))
+
+
+def action_bounds(params: EnvParams) -> jax.Array:
+    return jnp.stack([params.accel_max, params.steer_max])
+
+
+def braking_sequence(speed: jax.Array, horizon: int, params: EnvParams) -> jax.Array:
+    """(H, 2) open-loop actions that stop the ego as fast as allowed and then hold it, no steer."""
+
+    def brake(v, _):
+        accel = jnp.clip(-v / params.dt, -params.accel_max, params.accel_max)
+        return v + accel * params.dt, accel
+
+    _, accel = jax.lax.scan(brake, speed, None, length=horizon)
+    return jnp.stack([accel, jnp.zeros_like(accel)], axis=-1)
+
+
+def correlated_noise(key: jax.Array, num: int, horizon: int, beta: float) -> jax.Array:
+    """(num, horizon, 2) unit-variance AR(1) noise along the horizon (white for beta = 0)."""
+    white = jax.random.normal(key, (horizon, num, 2))
+    if beta == 0.0:
+        return jnp.swapaxes(white, 0, 1)
+    scale = (1.0 - beta**2) ** 0.5
+
+    def ar(prev, eta):
+        nxt = beta * prev + scale * eta
+        return nxt, nxt
+
+    _, noise = jax.lax.scan(ar, white[0], white[1:])
+    return jnp.swapaxes(jnp.concatenate([white[:1], noise]), 0, 1)
+
+
+def rollout(
+    ego: jax.Array,
+    goal: jax.Array,
+    hypotheses: Hypotheses,
+    actions: jax.Array,
+    cfg: PlannerConfig,
+    params: EnvParams,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Score K action sequences with the bicycle model against the predicted hypotheses.
+
+    ego (4,); goal (2,); actions (K, H, 2), already clipped. The running reward is the env's
+    ``reward_terms`` on each predicted state, with d_obs the clearance to the hypotheses
+    (inflated by ``cfg.inflation``) predicted to that step; leaving the arena scores as a
+    collision (d_obs = 0). Failures are absorbing: from the first failing step the ego stays where
+    it is and every later step scores as that step.
+
+    Returns (discounted return over H (K,), final ego (K, 4), failed (K,), failing step's
+    reward (K,)).
+    """
+    num_samples = actions.shape[0]
+    radius = params.obstacle_radius + cfg.inflation
+
+    def one_step(carry, inputs):
+        state, failed, failure_reward, ret = carry
+        action, tau = inputs
+        proposed = bicycle_step(state, action, params)
+        centres = hypotheses.at((tau + 1) * params.dt)
+        d_obs = min_clearance(proposed[:, :2], centres, hypotheses.valid, radius)
+        d_obs = jnp.minimum(d_obs, params.lidar_range)
+        d_obs = jnp.where(out_of_bounds(proposed[:, :2], params), 0.0, d_obs)
+        fails_now = ~failed & (d_obs < params.collision_distance)
+        # A crash stops the car: the failing state is scored at zero speed, so that no speed or
+        # progress bonus makes running into an obstacle look better than braking before it.
+        proposed = proposed.at[:, 3].set(jnp.where(fails_now, 0.0, proposed[:, 3]))
+        terms = reward_terms(proposed, goal, d_obs, params.collision_distance, params.goal_radius)
+        reward = jnp.where(failed, failure_reward, total_reward(terms))
+        state = jnp.where(failed[:, None], state, proposed)
+        failure_reward = jnp.where(failed, failure_reward, reward)
+        failed = failed | fails_now
+        ret = ret + cfg.gamma**tau * reward
+        return (state, failed, failure_reward, ret), None
+
+    init = (
+        jnp.broadcast_to(ego, (num_samples, 4)),
+        jnp.zeros(num_samples, bool),
+        jnp.zeros(num_samples),
+        jnp.zeros(num_samples),
+    )
+    xs = (jnp.swapaxes(actions, 0, 1), jnp.arange(cfg.horizon, dtype=jnp.float32))
+    (final, failed, failure_reward, ret), _ = jax.lax.scan(one_step, init, xs)
+    return ret, final, failed, failure_reward
+
+
+def terminal_observations(
+    final_ego: jax.Array,
+    goal: jax.Array,
+    hypotheses: Hypotheses,
+    cfg: PlannerConfig,
+    params: EnvParams,
+) -> jax.Array:
+    """x_{k,H} (K, obs_size): each rollout's end state with a scan cast there against the
+    hypotheses predicted to t + H (true radius: the layout and statistics the encoder saw)."""
+    centres = hypotheses.at(cfg.horizon * params.dt)
+
+    def one(ego):
+        ranges, hit_velocities = cast_rays(
+            ego[:2],
+            ego[2],
+            centres,
+            hypotheses.velocities,
+            hypotheses.valid,
+            params.obstacle_radius,
+            params.n_beams,
+            params.lidar_range,
+        )
+        return build_observation(ego, goal, ranges, hit_velocities)
+
+    return jax.vmap(one)(final_ego)
+
+
+def mppi_weights(returns: jax.Array, temperature: float) -> jax.Array:
+    """softmax(R / lambda) with the max subtracted: finite for returns of any finite size."""
+    return jax.nn.softmax(returns / temperature)
+
+
+ValueFn = Callable[[Any, jax.Array], jax.Array]
+
+
+def make_plan(
+    cfg: PlannerConfig | None = None,
+    env_params: EnvParams | None = None,
+    model_cfg: Any = None,
+) -> Callable[[Any, PlanState, jax.Array], tuple[jax.Array, PlanState]]:
+    """Build ``plan(params, state, key) -> (action (2,), state)``.
+
+    ``params`` is the TOLD model's parameter pytree (ignored, may be None, for ``method="mppi"``);
+    ``model_cfg`` is its ``TOLDConfig`` (needed for ``method="raytold"``). ``plan`` is pure,
+    jittable and vmappable over (state, key): one call is one XLA program, the iterations and the
+    horizon are ``lax.scan``s. A non-finite observation gives a braking, zero-steer action and
+    leaves the warm-start mean unchanged.
+    """
+    cfg = cfg or PlannerConfig()
+    params_env = env_params or EnvParams()
+    bounds = action_bounds(params_env)
+    noise_std = jnp.asarray(cfg.noise_std, jnp.float32)
+    n_policy = cfg.num_policy_samples
+    use_model = cfg.method == "raytold"
+    if use_model and model_cfg is None:
+        raise ValueError("make_plan: method='raytold' needs model_cfg (the TOLDConfig)")
+    if use_model:
+        from raytold_jax import told
+
+    def plan(params: Any, state: PlanState, key: jax.Array) -> tuple[jax.Array, PlanState]:
+        obs_ok = jnp.all(jnp.isfinite(state.obs))
+        obs = jnp.where(obs_ok, state.obs, 0.0)
+        ego = obs[:4]
+        goal = ego[:2] + obs[4:6]
+        hypotheses = hypotheses_from_observation(obs, params_env)
+        mean = jnp.concatenate([state.mean[1:], state.mean[-1:]], axis=0)
+
+        if use_model:
+            policy_sequence = told.policy_rollout(params, obs, cfg.horizon, model_cfg)
+        else:
+            policy_sequence = jnp.zeros_like(mean)
+        anchors = jnp.stack(
+            [braking_sequence(ego[3], cfg.horizon, params_env), jnp.zeros_like(mean)]
+        )
+
+        def iteration(mean, iter_key):
+            noise = correlated_noise(iter_key, cfg.num_samples, cfg.horizon, cfg.noise_correlation)
+            noise = noise_std * noise
+            centre = jnp.where(
+                (jnp.arange(cfg.num_samples) < n_policy)[:, None, None], policy_sequence, mean
+            )
+            actions = jnp.clip(centre + noise, -bounds, bounds)
+            if cfg.anchor_samples:
+                fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])
+                actions = actions.at[-NUM_ANCHORS:].set(fixed)
+            returns, final, failed, failure_reward = rollout(
+                ego, goal, hypotheses, actions, cfg, params_env
+            )
+            # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so a
+            # collision is never worth more than avoiding it; a live one gets the learned value
+            # (zero for the baseline).
+            if use_model:
+                terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
+                live_value = told.terminal_value(params, terminal, model_cfg)
+            else:
+                live_value = jnp.zeros_like(returns)
+            tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)
+            returns = returns + cfg.gamma**cfg.horizon * tail
+            weights = mppi_weights(returns, cfg.temperature)
+            return jnp.einsum("k,khd->hd", weights, actions), returns
+
+        mean, _ = jax.lax.scan(iteration, mean, jax.random.split(key, cfg.iterations))
+        # sanitize_action turns the NaN of a bad observation into braking on the best speed known.
+        safe_ego = jnp.nan_to_num(state.obs[:4], nan=0.0, posinf=0.0, neginf=0.0)
+        action, _ = sanitize_action(jnp.where(obs_ok, mean[0], jnp.nan), safe_ego, params_env)
+        mean = jnp.where(obs_ok, mean, state.mean)
+        return action, state.replace(mean=mean)
+
+    return plan

@@ -1,0 +1,201 @@
+"""MPPI baseline behaviour (issue 3): determinism, the goal, obstacles, safety of bad input."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from raytold_jax.env import EnvParams, EnvState, observe, step
+from raytold_jax.planner import (
+    PlannerConfig,
+    hypotheses_from_observation,
+    init_plan_state,
+    make_plan,
+    mppi_weights,
+    rollout,
+)
+from raytold_jax.planner import observe as plan_observe
+
+CFG = PlannerConfig()
+PARAMS = EnvParams()
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return jax.jit(make_plan(CFG, PARAMS))
+
+
+def hand_made_state(
+    obstacles, velocities=None, ego=(1.0, 0.0, 0.0, 0.0), params=PARAMS
+) -> EnvState:
+    """A state with the given obstacles active (the rest parked inactive), no crowd motion
+    beyond their constant velocities when ``params`` has zero social forces."""
+    n = params.n_slots
+    pos = np.zeros((n, 2), np.float32)
+    pos[:, 0] = np.linspace(2, 18, n)
+    pos[:, 1] = 4.5
+    vel = np.zeros((n, 2), np.float32)
+    active = np.zeros(n, bool)
+    k = len(obstacles)
+    pos[:k] = obstacles
+    if velocities is not None:
+        vel[:k] = velocities
+    active[:k] = True
+    return EnvState(
+        ego=jnp.asarray(ego, jnp.float32),
+        obstacle_pos=jnp.asarray(pos),
+        obstacle_vel=jnp.asarray(vel),
+        obstacle_pref_speed=jnp.asarray(np.linalg.norm(vel, axis=-1)),
+        waypoints=jnp.asarray(pos + 100.0 * vel),
+        active=jnp.asarray(active),
+        step_count=jnp.int32(0),
+    )
+
+
+# Obstacles that keep their velocity: no goal, wall or mutual forces, no random force.
+INERT = EnvParams(
+    n_obstacles_min=0,
+    relaxation_time=1e6,
+    wall_strength=0.0,
+    repulsion_strength=0.0,
+    random_force_std=0.0,
+)
+
+
+def run_episode(plan, state: EnvState, params: EnvParams, steps: int = 300):
+    """Closed loop of ``plan`` and ``step``; returns (ego trajectory (T, 4), infos)."""
+    obs = observe(state, params)
+    plan_state = init_plan_state(obs, CFG)
+
+    def body(carry, t):
+        env_state, plan_state, done = carry
+        action, plan_state = plan(None, plan_state, jax.random.PRNGKey(t))
+        obs, new_state, _, finished, info = step(
+            jax.random.PRNGKey(1000 + t), env_state, action, params
+        )
+        plan_state = plan_observe(plan_state, obs)
+        env_state = jax.tree.map(lambda n, o: jnp.where(done, o, n), new_state, env_state)
+        out = (env_state.ego, info["success"] & ~done, info["collision"] & ~done, done)
+        return (env_state, plan_state, done | finished), out
+
+    _, (ego, success, collision, done) = jax.jit(
+        lambda s, p: jax.lax.scan(body, (s, p, jnp.bool_(False)), jnp.arange(steps))
+    )(state, plan_state)
+    return np.asarray(ego), bool(success.any()), bool(collision.any())
+
+
+def test_same_key_same_action(plan):
+    state = hand_made_state([[5.0, 0.0], [6.0, 1.5]])
+    plan_state = init_plan_state(observe(state, PARAMS), CFG)
+    a1, s1 = plan(None, plan_state, jax.random.PRNGKey(7))
+    a2, s2 = plan(None, plan_state, jax.random.PRNGKey(7))
+    a3, _ = plan(None, plan_state, jax.random.PRNGKey(8))
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(s1.mean, s2.mean)
+    assert not np.array_equal(a1, a3)
+
+
+def test_empty_arena_reaches_goal(plan):
+    state = hand_made_state([])
+    ego, success, collision = run_episode(plan, state, INERT)
+    assert success and not collision
+    assert ego[:, 0].max() > 18.0
+
+
+def test_static_obstacle_dead_ahead_is_passed(plan):
+    state = hand_made_state([[6.0, 0.0]])
+    ego, success, collision = run_episode(plan, state, INERT)
+    assert not collision
+    assert success
+    # It went around: near x = 6 the ego was clear of the obstacle's disc.
+    near = np.abs(ego[:, 0] - 6.0) < 0.5
+    assert np.all(np.abs(ego[near, 1]) > 0.4)
+
+
+def test_wall_moving_toward_ego_makes_it_brake_or_turn(plan):
+    ys = np.linspace(-4.5, 4.5, 12)
+    wall = np.stack([np.full_like(ys, 4.0), ys], axis=-1)
+    state = hand_made_state(
+        wall, velocities=np.tile([[-1.0, 0.0]], (12, 1)), ego=(1.0, 0.0, 0.0, 2.5)
+    )
+    plan_state = init_plan_state(observe(state, INERT), CFG)
+    action, _ = plan(None, plan_state, jax.random.PRNGKey(0))
+    assert action[0] < -1.0 or abs(action[1]) > 0.3
+
+
+def test_weights_finite_for_huge_returns():
+    returns = jnp.array([1e4, -1e4, 9.9e3, 5e3, -3e4])
+    w = mppi_weights(returns, 1.0)
+    assert np.all(np.isfinite(w))
+    np.testing.assert_allclose(float(w.sum()), 1.0, rtol=1e-6)
+    assert int(jnp.argmax(w)) == 0
+    w_small = mppi_weights(jnp.array([-2e4, -2e4]), 1.0)
+    np.testing.assert_allclose(w_small, [0.5, 0.5])
+
+
+def test_nan_observation_gives_safe_action_and_keeps_mean(plan):
+    state = hand_made_state([[5.0, 0.0]], ego=(3.0, 0.0, 0.0, 2.0))
+    obs = observe(state, PARAMS)
+    plan_state = init_plan_state(obs, CFG)
+    _, warm = plan(None, plan_state, jax.random.PRNGKey(0))
+    for bad in (jnp.nan, jnp.inf):
+        poisoned = plan_observe(warm, obs.at[10].set(bad))
+        action, after = plan(None, poisoned, jax.random.PRNGKey(1))
+        assert np.all(np.isfinite(action))
+        assert action[0] < 0 and action[1] == 0.0  # brake, no steer
+        np.testing.assert_array_equal(after.mean, warm.mean)
+    all_nan = plan_observe(warm, jnp.full_like(obs, jnp.nan))
+    action, after = plan(None, all_nan, jax.random.PRNGKey(2))
+    assert np.all(np.isfinite(action)) and action[1] == 0.0
+    assert np.all(np.isfinite(after.mean))
+
+
+def test_vmap_over_state_and_key(plan):
+    states = [hand_made_state([[5.0, y]]) for y in (-1.0, 0.0, 1.0)]
+    obs = jnp.stack([observe(s, PARAMS) for s in states])
+    plan_states = init_plan_state(obs, CFG)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    actions, new_states = jax.jit(jax.vmap(make_plan(CFG, PARAMS), in_axes=(None, 0, 0)))(
+        None, plan_states, keys
+    )
+    assert actions.shape == (3, 2) and new_states.mean.shape == (3, CFG.horizon, 2)
+    single, _ = plan(None, jax.tree.map(lambda x: x[1], plan_states), keys[1])
+    np.testing.assert_allclose(actions[1], single, rtol=1e-5, atol=1e-5)
+
+
+def test_hypotheses_sit_behind_the_hit():
+    state = hand_made_state([[5.0, 0.0]])
+    hyp = hypotheses_from_observation(observe(state, PARAMS), PARAMS)
+    assert bool(hyp.valid[0]) and int(hyp.valid.sum()) >= 1
+    np.testing.assert_allclose(hyp.centres[0], [5.0, 0.0], atol=1e-5)  # beam 0 hits dead centre
+
+
+def test_collisions_are_absorbing():
+    state = hand_made_state([[4.0, 0.0]], ego=(1.0, 0.0, 0.0, 3.0))
+    obs = observe(state, PARAMS)
+    hyp = hypotheses_from_observation(obs, PARAMS)
+    straight = jnp.zeros((1, CFG.horizon, 2))
+    detour = jnp.zeros((1, CFG.horizon, 2)).at[:, :, 0].set(-3.0)  # brake before it
+    ret, final, failed, failure_reward = rollout(
+        obs[:4], jnp.array([19.0, 0.0]), hyp, jnp.concatenate([straight, detour]), CFG, PARAMS
+    )
+    assert bool(failed[0]) and not bool(failed[1])
+    assert final[0, 0] < 3.6  # stopped at the collision, not driven through
+    assert float(ret[0]) < float(ret[1])
+
+
+def test_config_validation_names_the_field():
+    for kwargs, field in (
+        ({"num_samples": 0}, "num_samples"),
+        ({"horizon": -1}, "horizon"),
+        ({"temperature": 0.0}, "temperature"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"method": "cem"}, "method"),
+        ({"alpha": 0.2}, "alpha"),
+        ({"method": "raytold", "alpha": 1.5}, "alpha"),
+        ({"noise_std": (1.0, -1.0)}, "noise_std"),
+    ):
+        with pytest.raises(ValueError, match=field):
+            PlannerConfig(**kwargs)
