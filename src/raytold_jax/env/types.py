@@ -53,10 +53,11 @@ class EnvParams:
     obstacle_radius: float = 0.4
     start_clearance: float = 1.5  # surface distance from the ego start at spawn
     spawn_gap: float = 0.1  # minimum surface gap between obstacles at spawn
-    # (choose) preferred speeds U(0.3, 1.0) m/s: pedestrian-like, the range SPEC §6 found hardest
-    # for MPPI without being hopeless; calibrated in issue 3.
-    pref_speed_min: float = 0.3
-    pref_speed_max: float = 1.0
+    # (choose) preferred speeds U(0.1, 0.5) m/s, a slow crowd: calibrated on seeds >= 100 000
+    # (docs/calibration.md). At 0.3-1.0 m/s the MPPI baseline succeeded in ~30% of scenarios;
+    # at 0.1-0.5 m/s in ~70%, the nearest to the paper's 89% at the paper's density.
+    pref_speed_min: float = 0.1
+    pref_speed_max: float = 0.5
     speed_cap_factor: float = 1.5  # speed is capped at this multiple of the preferred speed
     waypoint_tolerance: float = 0.5
     # Social force (unit mass). (choose) tau 0.5 s is Helbing's pedestrian relaxation time; the

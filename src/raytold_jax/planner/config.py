@@ -25,6 +25,9 @@ class PlannerConfig:
       alpha: RAY-TOLD mixture ratio; the first floor(alpha * K) samples are drawn around u^pi.
       inflation: m added to the obstacle radius when rollouts measure clearance; covers the error
         of constant-velocity prediction and of placing a hypothesis from a single beam.
+      inflation_rate: m/s by which the inflation changes with prediction time; a negative rate
+        trusts far constant-velocity predictions less (crowds turn), which keeps 3 s forecasts
+        from closing every gap and freezing the ego.
       anchor_samples: replace the last three samples by noise-free sequences: the current mean,
         braking to a stop, and keep-going (zero acceleration, straight), so that following the
         plan, stopping and holding course are always evaluated exactly (SPEC §6).
@@ -42,9 +45,10 @@ class PlannerConfig:
     # (choose) (2.0, 0.5): wide enough to explore braking and full steering within one call.
     noise_std: tuple[float, float] = (2.0, 0.5)
     alpha: float = 0.0
-    inflation: float = 0.0
+    inflation: float = -0.2
+    inflation_rate: float = 0.0
     anchor_samples: bool = True
-    noise_correlation: float = 0.0
+    noise_correlation: float = 0.8
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -76,9 +80,7 @@ class PlannerConfig:
                 f"PlannerConfig.noise_correlation must be in [0, 1), got {self.noise_correlation!r}"
             )
         if not (math.isfinite(self.inflation) and self.inflation > -0.4):
-            raise ValueError(
-                f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}"
-            )
+            raise ValueError(f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}")
 
     @property
     def num_policy_samples(self) -> int:

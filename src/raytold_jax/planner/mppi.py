@@ -94,14 +94,14 @@ def rollout(
     reward (K,)).
     """
     num_samples = actions.shape[0]
-    radius = params.obstacle_radius + cfg.inflation
 
     def one_step(carry, inputs):
         state, failed, failure_reward, ret = carry
         action, tau = inputs
         proposed = bicycle_step(state, action, params)
-        centres = hypotheses.at((tau + 1) * params.dt)
-        d_obs = min_clearance(proposed[:, :2], centres, hypotheses.valid, radius)
+        t_ahead = (tau + 1) * params.dt
+        radius = params.obstacle_radius + cfg.inflation + cfg.inflation_rate * t_ahead
+        d_obs = min_clearance(proposed[:, :2], hypotheses.at(t_ahead), hypotheses.valid, radius)
         d_obs = jnp.minimum(d_obs, params.lidar_range)
         d_obs = jnp.where(out_of_bounds(proposed[:, :2], params), 0.0, d_obs)
         fails_now = ~failed & (d_obs < params.collision_distance)

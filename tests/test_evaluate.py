@@ -1,0 +1,130 @@
+"""Evaluation harness (issue 3): exact metrics, intervals, paired tests, the table, seeding."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from raytold_jax.env import EnvParams
+from raytold_jax.evaluate.metrics import summarize
+from raytold_jax.evaluate.runner import run_episodes
+from raytold_jax.evaluate.stats import mcnemar_exact, wilson_interval
+from raytold_jax.evaluate.suites import parse_seeds
+from raytold_jax.evaluate.table import load_results, render_table, write_table
+from raytold_jax.planner import PlannerConfig, make_plan
+
+
+def hand_made_episodes():
+    return {
+        "seed": np.arange(5),
+        "outcome": np.array(["success", "collision", "success", "timeout", "out_of_bounds"]),
+        "steps": np.array([100, 40, 80, 300, 20]),
+        "min_clearance": np.array([0.5, 0.05, 0.3, 1.0, 0.9]),
+        "mean_clearance": np.array([1.0, 0.6, 0.8, 2.0, 1.5]),
+        "path_length": np.array([19.0, 5.0, 21.0, 9.0, 4.0]),
+    }
+
+
+def test_summarize_is_exact():
+    m = summarize(hand_made_episodes(), dt=0.1)
+    assert m["episodes"] == 5
+    assert m["success"]["count"] == 2 and m["success"]["rate"] == pytest.approx(0.4)
+    assert m["collision"]["rate"] == pytest.approx(0.2)
+    assert m["timeout"]["rate"] == pytest.approx(0.2)
+    assert m["out_of_bounds"]["rate"] == pytest.approx(0.2)
+    assert m["safety_margin"] == pytest.approx(np.mean([0.5, 0.05, 0.3, 1.0, 0.9]))
+    assert m["mean_clearance"] == pytest.approx(np.mean([1.0, 0.6, 0.8, 2.0, 1.5]))
+    assert m["time_to_goal"] == pytest.approx(9.0)  # (100 + 80) / 2 steps of 0.1 s
+    assert m["path_length"] == pytest.approx(20.0)
+    assert m["success"]["ci95"] == pytest.approx(list(wilson_interval(2, 5)))
+
+
+def test_summarize_rejects_unknown_outcomes():
+    episodes = hand_made_episodes()
+    episodes["outcome"][0] = "crashed"
+    with pytest.raises(ValueError, match="unknown outcomes"):
+        summarize(episodes)
+
+
+def test_wilson_interval_known_values():
+    low, high = wilson_interval(5, 10)
+    assert low == pytest.approx(0.2366, abs=1e-4) and high == pytest.approx(0.7634, abs=1e-4)
+    low, high = wilson_interval(0, 100)
+    assert low == 0.0 and high == pytest.approx(0.0370, abs=1e-4)
+    low, high = wilson_interval(89, 100)
+    assert low == pytest.approx(0.8137, abs=1e-3) and high == pytest.approx(0.9375, abs=1e-3)
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_mcnemar_exact_matches_binomial():
+    a = np.array([True] * 8 + [False] * 2 + [True] * 5)
+    b = np.array([False] * 8 + [True] * 2 + [True] * 5)
+    test = mcnemar_exact(a, b)
+    assert (test["a_only"], test["b_only"]) == (8, 2)
+    expected = 2 * sum(math.comb(10, i) for i in range(3)) / 2**10
+    assert test["p_value"] == pytest.approx(expected)
+    assert mcnemar_exact(a, a)["p_value"] == 1.0
+
+
+def test_table_matches_json(tmp_path):
+    base = hand_made_episodes()
+    better = {**base, "outcome": np.array(["success"] * 4 + ["collision"])}
+    for name, label, episodes in (
+        ("mppi", "MPPI (Baseline)", base),
+        ("raytold_a0.1", "RAY-TOLD (α=0.1)", better),
+    ):
+        data = {
+            "method": name,
+            "label": label,
+            "metrics": summarize(episodes),
+            "episodes": {k: np.asarray(v).tolist() for k, v in episodes.items()},
+        }
+        (tmp_path / f"{name}.json").write_text(json.dumps(data))
+    table = write_table(tmp_path).read_text()
+    results = load_results(tmp_path)
+    assert list(results) == ["mppi", "raytold_a0.1"]
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert rows[0].startswith("| MPPI (Baseline) | 40.0%")
+    cells = [c.strip() for c in rows[1].split("|")[1:-1]]
+    assert cells[0] == "RAY-TOLD (α=0.1)"
+    assert cells[1].startswith("80.0%")
+    assert cells[2] == "+100.00%"  # (0.8 - 0.4) / 0.4
+    assert cells[3].startswith("20.0%") and cells[4] == "+0.00%"
+    assert cells[9] == "5"
+    assert render_table(results) in table
+
+
+def test_parse_seeds():
+    assert parse_seeds("paper") == list(range(100))
+    assert parse_seeds("large")[:2] == [1000, 1001] and len(parse_seeds("large")) == 1000
+    assert parse_seeds(None, "5:8") == [5, 6, 7]
+    for bad in ("5", "8:5", "a:b"):
+        with pytest.raises(ValueError):
+            parse_seeds(None, bad)
+    with pytest.raises(ValueError, match="unknown suite"):
+        parse_seeds("huge")
+
+
+def test_scenarios_are_paired_across_planners():
+    """Same seed, same crowd, whatever the planner does (obstacles ignore the ego)."""
+    params = EnvParams(max_steps=20)
+    cfg = PlannerConfig(num_samples=16, horizon=5, iterations=1)
+    brake_cfg = PlannerConfig(num_samples=16, horizon=5, iterations=1, noise_std=(0.0, 0.0))
+    planners = [make_plan(cfg, params), make_plan(brake_cfg, params)]
+    runs = [
+        run_episodes(p, None, [7, 8], params, horizon=5, chunk=5, record=True, progress=False)
+        for p in planners
+    ]
+    steps = min(runs[0]["obstacles"].shape[0], runs[1]["obstacles"].shape[0])
+    live = runs[0]["live"][:steps] & runs[1]["live"][:steps]
+    a = runs[0]["obstacles"][:steps][live]
+    b = runs[1]["obstacles"][:steps][live]
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(runs[0]["ego"][:steps], runs[1]["ego"][:steps])
+    for run in runs:
+        assert set(run["outcome"]) <= {"success", "collision", "out_of_bounds", "timeout"}
+        assert np.all(run["steps"] <= 20)
