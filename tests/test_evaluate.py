@@ -53,7 +53,7 @@ def test_wilson_interval_known_values():
     low, high = wilson_interval(5, 10)
     assert low == pytest.approx(0.2366, abs=1e-4) and high == pytest.approx(0.7634, abs=1e-4)
     low, high = wilson_interval(0, 100)
-    assert low == 0.0 and high == pytest.approx(0.0370, abs=1e-4)
+    assert low == pytest.approx(0.0, abs=1e-12) and high == pytest.approx(0.0370, abs=1e-4)
     low, high = wilson_interval(89, 100)
     assert low == pytest.approx(0.8137, abs=1e-3) and high == pytest.approx(0.9375, abs=1e-3)
     with pytest.raises(ValueError):

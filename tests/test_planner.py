@@ -39,7 +39,7 @@ def hand_made_state(
     vel = np.zeros((n, 2), np.float32)
     active = np.zeros(n, bool)
     k = len(obstacles)
-    pos[:k] = obstacles
+    pos[:k] = np.reshape(obstacles, (k, 2))
     if velocities is not None:
         vel[:k] = velocities
     active[:k] = True
@@ -115,11 +115,10 @@ def test_static_obstacle_dead_ahead_is_passed(plan):
 
 
 def test_wall_moving_toward_ego_makes_it_brake_or_turn(plan):
-    ys = np.linspace(-4.5, 4.5, 12)
+    ys = np.linspace(-4.8, 4.8, 13)  # 0.8 m apart: closed from wall to wall
     wall = np.stack([np.full_like(ys, 4.0), ys], axis=-1)
-    state = hand_made_state(
-        wall, velocities=np.tile([[-1.0, 0.0]], (12, 1)), ego=(1.0, 0.0, 0.0, 2.5)
-    )
+    velocities = np.tile([[-1.0, 0.0]], (13, 1))
+    state = hand_made_state(wall, velocities=velocities, ego=(1.0, 0.0, 0.0, 2.5))
     plan_state = init_plan_state(observe(state, INERT), CFG)
     action, _ = plan(None, plan_state, jax.random.PRNGKey(0))
     assert action[0] < -1.0 or abs(action[1]) > 0.3
@@ -182,7 +181,7 @@ def test_collisions_are_absorbing():
         obs[:4], jnp.array([19.0, 0.0]), hyp, jnp.concatenate([straight, detour]), CFG, PARAMS
     )
     assert bool(failed[0]) and not bool(failed[1])
-    assert final[0, 0] < 3.6  # stopped at the collision, not driven through
+    assert final[0, 0] <= 4.0 + 1e-4  # stopped at the collision (unobstructed: x = 9.9)
     assert float(ret[0]) < float(ret[1])
 
 

@@ -42,8 +42,9 @@ class PlannerConfig:
     iterations: int = 3
     temperature: float = 1.0
     gamma: float = 0.99
-    # (choose) (2.0, 0.5): wide enough to explore braking and full steering within one call.
-    noise_std: tuple[float, float] = (2.0, 0.5)
+    # (choose) (1.5, 0.4): with AR(1) correlation it spans braking and full-lock arcs in one call;
+    # calibrated on seeds >= 100 000 (docs/calibration.md).
+    noise_std: tuple[float, float] = (1.5, 0.4)
     alpha: float = 0.0
     inflation: float = -0.2
     inflation_rate: float = 0.0
