@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 METHODS = ("mppi", "raytold")
-NUM_ANCHORS = 3  # the warm-start mean itself, braking, keep-going
+NUM_ANCHORS = 7  # the mean, braking, keep-going, reverse, throttle, full-lock left and right
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,9 +28,10 @@ class PlannerConfig:
       inflation_rate: m/s by which the inflation changes with prediction time; a negative rate
         trusts far constant-velocity predictions less (crowds turn), which keeps 3 s forecasts
         from closing every gap and freezing the ego.
-      anchor_samples: replace the last three samples by noise-free sequences: the current mean,
-        braking to a stop, and keep-going (zero acceleration, straight), so that following the
-        plan, stopping and holding course are always evaluated exactly (SPEC §6).
+      anchor_samples: replace the last NUM_ANCHORS samples by noise-free sequences: the current
+        mean, braking to a stop, keep-going (zero acceleration, straight), full reverse, full
+        throttle and full-lock arcs at constant speed, so that following the plan, stopping,
+        backing away and the sharpest turns are always evaluated exactly (SPEC §6).
       noise_correlation: beta of AR(1) noise over the horizon, eps_t = beta eps_{t-1} +
         sqrt(1 - beta^2) eta_t (same per-step variance); 0 is the paper's white noise. Correlated
         noise turns into whole arcs instead of a jitter that averages out over 3 s.

@@ -74,6 +74,24 @@ def correlated_noise(key: jax.Array, num: int, horizon: int, beta: float) -> jax
     return jnp.swapaxes(jnp.concatenate([white[:1], noise]), 0, 1)
 
 
+def anchor_sequences(speed: jax.Array, horizon: int, params: EnvParams) -> jax.Array:
+    """(NUM_ANCHORS - 1, H, 2) fixed manoeuvres scored in every iteration besides the mean:
+    brake to a stop, keep going, full reverse, full throttle, and full-lock arcs both ways."""
+    zeros = jnp.zeros((horizon, 2))
+    accel = jnp.stack([params.accel_max, 0.0])
+    steer = jnp.stack([0.0, params.steer_max])
+    return jnp.stack(
+        [
+            braking_sequence(speed, horizon, params),
+            zeros,
+            zeros - accel,
+            zeros + accel,
+            zeros + steer,
+            zeros - steer,
+        ]
+    )
+
+
 def rollout(
     ego: jax.Array,
     goal: jax.Array,
@@ -198,9 +216,7 @@ def make_plan(
             policy_sequence = told.policy_rollout(params, obs, cfg.horizon, model_cfg)
         else:
             policy_sequence = jnp.zeros_like(mean)
-        anchors = jnp.stack(
-            [braking_sequence(ego[3], cfg.horizon, params_env), jnp.zeros_like(mean)]
-        )
+        anchors = anchor_sequences(ego[3], cfg.horizon, params_env)
 
         def iteration(mean, iter_key):
             noise = correlated_noise(iter_key, cfg.num_samples, cfg.horizon, cfg.noise_correlation)
