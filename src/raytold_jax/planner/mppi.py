@@ -202,7 +202,7 @@ def make_plan(
     if use_model and model_cfg is None:
         raise ValueError("make_plan: method='raytold' needs model_cfg (the TOLDConfig)")
     if use_model:
-        from raytold_jax import told
+        from raytold_jax.planner.latent import policy_sequence, terminal_value
 
     def plan(params: Any, state: PlanState, key: jax.Array) -> tuple[jax.Array, PlanState]:
         obs_ok = jnp.all(jnp.isfinite(state.obs))
@@ -213,17 +213,15 @@ def make_plan(
         mean = jnp.concatenate([state.mean[1:], state.mean[-1:]], axis=0)
 
         if use_model:
-            policy_sequence = told.policy_rollout(params, obs, cfg.horizon, model_cfg)
+            u_pi = policy_sequence(params, obs, cfg.horizon, model_cfg)
         else:
-            policy_sequence = jnp.zeros_like(mean)
+            u_pi = jnp.zeros_like(mean)
         anchors = anchor_sequences(ego[3], cfg.horizon, params_env)
 
         def iteration(mean, iter_key):
             noise = correlated_noise(iter_key, cfg.num_samples, cfg.horizon, cfg.noise_correlation)
             noise = noise_std * noise
-            centre = jnp.where(
-                (jnp.arange(cfg.num_samples) < n_policy)[:, None, None], policy_sequence, mean
-            )
+            centre = jnp.where((jnp.arange(cfg.num_samples) < n_policy)[:, None, None], u_pi, mean)
             actions = jnp.clip(centre + noise, -bounds, bounds)
             if cfg.anchor_samples:
                 fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])
@@ -236,7 +234,7 @@ def make_plan(
             # (zero for the baseline).
             if use_model:
                 terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
-                live_value = told.terminal_value(params, terminal, model_cfg)
+                live_value = terminal_value(params, terminal, model_cfg)
             else:
                 live_value = jnp.zeros_like(returns)
             tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)
