@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-METHODS = ("mppi", "raytold")
+METHODS = ("mppi", "raytold", "policy", "latent")
 NUM_ANCHORS = 7  # the mean, braking, keep-going, reverse, throttle, full-lock left and right
 
 
@@ -15,7 +15,9 @@ class PlannerConfig:
     open, each with its reason.
 
     Attributes:
-      method: "mppi" (physics rollouts only) or "raytold" (policy mixture + learned terminal value).
+      method: "mppi" (physics rollouts only), "raytold" (policy mixture + learned terminal value),
+        "policy" (the policy prior acting alone) or "latent" (TD-MPC2-style MPPI wholly in the
+        learned latent space: d, R and C, no physics).
       num_samples: K, rollouts per iteration.
       horizon: H, steps of dt per rollout (30 = 3 s).
       iterations: M, MPPI refinements per call.
@@ -69,8 +71,8 @@ class PlannerConfig:
             )
         if not 0.0 <= self.alpha <= 1.0:
             raise ValueError(f"PlannerConfig.alpha must be in [0, 1], got {self.alpha!r}")
-        if self.alpha > 0 and self.method != "raytold":
-            raise ValueError("PlannerConfig.alpha > 0 needs method='raytold'")
+        if self.alpha > 0 and self.method not in ("raytold", "latent"):
+            raise ValueError("PlannerConfig.alpha > 0 needs method='raytold' or 'latent'")
         if self.anchor_samples and self.num_samples - self.num_policy_samples < NUM_ANCHORS + 1:
             raise ValueError(
                 f"PlannerConfig.num_samples ({self.num_samples}) leaves fewer than "

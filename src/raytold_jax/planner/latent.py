@@ -1,10 +1,12 @@
-"""The two places RAY-TOLD's planner consults the learned model (paper Algorithm 1)."""
+"""Where the planners consult the learned model: u^pi and the terminal value of RAY-TOLD
+(paper Algorithm 1), and the latent-space objective of TD-MPC2-style planning."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 
 from raytold_jax import told
 
@@ -25,3 +27,24 @@ def terminal_value(params: Any, terminal_obs: jax.Array, model_cfg: Any) -> jax.
     """Phi = C(z, pi(z)) with z = h(x_{k,H}), for terminal observations (K, obs_size) -> (K,)."""
     z = told.encode(params, terminal_obs, model_cfg)
     return told.q_value(params, z, told.policy_mean(params, z, model_cfg), model_cfg)
+
+
+def latent_returns(
+    params: Any, obs: jax.Array, actions: jax.Array, gamma: float, model_cfg: Any
+) -> jax.Array:
+    """TD-MPC2's planning objective for actions (K, H, 2) from x_t: sum_t gamma^t R(z_t, a_t)
+    + gamma^H C(z_H, pi(z_H)), all in latent space. Returns (K,)."""
+    z = told.encode(params, obs, model_cfg)
+    z = jnp.broadcast_to(z, (actions.shape[0],) + z.shape)
+
+    def one_step(carry, inputs):
+        z, ret = carry
+        action, tau = inputs
+        reward = told.predict_reward(params, z, action, model_cfg)
+        return (told.latent_step(params, z, action, model_cfg), ret + gamma**tau * reward), None
+
+    horizon = actions.shape[1]
+    xs = (jnp.swapaxes(actions, 0, 1), jnp.arange(horizon, dtype=jnp.float32))
+    (z, ret), _ = jax.lax.scan(one_step, (z, jnp.zeros(actions.shape[0])), xs)
+    value = told.q_value(params, z, told.policy_mean(params, z, model_cfg), model_cfg)
+    return ret + gamma**horizon * value

@@ -177,7 +177,119 @@ def mppi_weights(returns: jax.Array, temperature: float) -> jax.Array:
     return jax.nn.softmax(returns / temperature)
 
 
-ValueFn = Callable[[Any, jax.Array], jax.Array]
+ScoreFn = Callable[[jax.Array], jax.Array]
+
+
+def optimise(
+    mean: jax.Array,
+    u_pi: jax.Array,
+    anchors: jax.Array,
+    score: ScoreFn,
+    key: jax.Array,
+    cfg: PlannerConfig,
+    bounds: jax.Array,
+) -> jax.Array:
+    """M MPPI iterations (a ``lax.scan``) of Algorithm 1 around ``mean`` (H, 2).
+
+    The first floor(alpha K) samples are drawn around ``u_pi`` (H, 2), the rest around the
+    current mean; with ``cfg.anchor_samples`` the last NUM_ANCHORS are the mean itself and
+    ``anchors`` (NUM_ANCHORS - 1, H, 2). ``score`` maps actions (K, H, 2) to returns (K,).
+    """
+    noise_std = jnp.asarray(cfg.noise_std, jnp.float32)
+    around_policy = (jnp.arange(cfg.num_samples) < cfg.num_policy_samples)[:, None, None]
+
+    def iteration(mean, iter_key):
+        noise = noise_std * correlated_noise(
+            iter_key, cfg.num_samples, cfg.horizon, cfg.noise_correlation
+        )
+        actions = jnp.clip(jnp.where(around_policy, u_pi, mean) + noise, -bounds, bounds)
+        if cfg.anchor_samples:
+            fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])
+            actions = actions.at[-NUM_ANCHORS:].set(fixed)
+        weights = mppi_weights(score(actions), cfg.temperature)
+        return jnp.einsum("k,khd->hd", weights, actions), None
+
+    mean, _ = jax.lax.scan(iteration, mean, jax.random.split(key, cfg.iterations))
+    return mean
+
+
+# A proposer maps (model params, clean observation, shifted mean, key) to the new mean (H, 2).
+Proposer = Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+def physics_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) -> Proposer:
+    """MPPI (``mppi``) and RAY-TOLD (``raytold``): physics rollouts against the hypotheses, plus
+    for RAY-TOLD the policy mixture and the learned terminal value."""
+    bounds = action_bounds(params_env)
+    use_model = cfg.method == "raytold"
+    if use_model:
+        from raytold_jax.planner.latent import policy_sequence, terminal_value
+
+    def propose(params: Any, obs: jax.Array, mean: jax.Array, key: jax.Array) -> jax.Array:
+        ego = obs[:4]
+        goal = ego[:2] + obs[4:6]
+        hypotheses = hypotheses_from_observation(obs, params_env)
+        if use_model:
+            u_pi = policy_sequence(params, obs, cfg.horizon, model_cfg)
+        else:
+            u_pi = jnp.zeros_like(mean)
+
+        def score(actions: jax.Array) -> jax.Array:
+            returns, final, failed, failure_reward = rollout(
+                ego, goal, hypotheses, actions, cfg, params_env
+            )
+            # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so
+            # a collision is never worth more than avoiding it, whatever the learned value says;
+            # a live rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline).
+            if use_model:
+                terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
+                live_value = terminal_value(params, terminal, model_cfg)
+            else:
+                live_value = jnp.zeros_like(returns)
+            tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)
+            return returns + cfg.gamma**cfg.horizon * tail
+
+        anchors = anchor_sequences(ego[3], cfg.horizon, params_env)
+        return optimise(mean, u_pi, anchors, score, key, cfg, bounds)
+
+    return propose
+
+
+def policy_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) -> Proposer:
+    """The policy prior acting alone: its latent unroll u^pi is the plan."""
+    from raytold_jax.planner.latent import policy_sequence
+
+    def propose(params: Any, obs: jax.Array, mean: jax.Array, key: jax.Array) -> jax.Array:
+        return policy_sequence(params, obs, cfg.horizon, model_cfg)
+
+    return propose
+
+
+def latent_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) -> Proposer:
+    """TD-MPC2-style planning wholly in latent space: MPPI over d, R and C (no physics, no
+    hypotheses), with the same policy mixture and anchors as RAY-TOLD."""
+    from raytold_jax.planner.latent import latent_returns, policy_sequence
+
+    bounds = action_bounds(params_env)
+
+    def propose(params: Any, obs: jax.Array, mean: jax.Array, key: jax.Array) -> jax.Array:
+        u_pi = policy_sequence(params, obs, cfg.horizon, model_cfg)
+
+        def score(actions: jax.Array) -> jax.Array:
+            return latent_returns(params, obs, actions, cfg.gamma, model_cfg)
+
+        anchors = anchor_sequences(obs[3], cfg.horizon, params_env)
+        return optimise(mean, u_pi, anchors, score, key, cfg, bounds)
+
+    return propose
+
+
+PROPOSERS = {
+    "mppi": physics_proposer,
+    "raytold": physics_proposer,
+    "policy": policy_proposer,
+    "latent": latent_proposer,
+}
 
 
 def make_plan(
@@ -188,61 +300,22 @@ def make_plan(
     """Build ``plan(params, state, key) -> (action (2,), state)``.
 
     ``params`` is the TOLD model's parameter pytree (ignored, may be None, for ``method="mppi"``);
-    ``model_cfg`` is its ``TOLDConfig`` (needed for ``method="raytold"``). ``plan`` is pure,
+    ``model_cfg`` is its ``TOLDConfig`` (needed by every other method). ``plan`` is pure,
     jittable and vmappable over (state, key): one call is one XLA program, the iterations and the
     horizon are ``lax.scan``s. A non-finite observation gives a braking, zero-steer action and
     leaves the warm-start mean unchanged.
     """
     cfg = cfg or PlannerConfig()
     params_env = env_params or EnvParams()
-    bounds = action_bounds(params_env)
-    noise_std = jnp.asarray(cfg.noise_std, jnp.float32)
-    n_policy = cfg.num_policy_samples
-    use_model = cfg.method == "raytold"
-    if use_model and model_cfg is None:
-        raise ValueError("make_plan: method='raytold' needs model_cfg (the TOLDConfig)")
-    if use_model:
-        from raytold_jax.planner.latent import policy_sequence, terminal_value
+    if cfg.method != "mppi" and model_cfg is None:
+        raise ValueError(f"make_plan: method={cfg.method!r} needs model_cfg (the TOLDConfig)")
+    propose = PROPOSERS[cfg.method](cfg, params_env, model_cfg)
 
     def plan(params: Any, state: PlanState, key: jax.Array) -> tuple[jax.Array, PlanState]:
         obs_ok = jnp.all(jnp.isfinite(state.obs))
         obs = jnp.where(obs_ok, state.obs, 0.0)
-        ego = obs[:4]
-        goal = ego[:2] + obs[4:6]
-        hypotheses = hypotheses_from_observation(obs, params_env)
-        mean = jnp.concatenate([state.mean[1:], state.mean[-1:]], axis=0)
-
-        if use_model:
-            u_pi = policy_sequence(params, obs, cfg.horizon, model_cfg)
-        else:
-            u_pi = jnp.zeros_like(mean)
-        anchors = anchor_sequences(ego[3], cfg.horizon, params_env)
-
-        def iteration(mean, iter_key):
-            noise = correlated_noise(iter_key, cfg.num_samples, cfg.horizon, cfg.noise_correlation)
-            noise = noise_std * noise
-            centre = jnp.where((jnp.arange(cfg.num_samples) < n_policy)[:, None, None], u_pi, mean)
-            actions = jnp.clip(centre + noise, -bounds, bounds)
-            if cfg.anchor_samples:
-                fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])
-                actions = actions.at[-NUM_ANCHORS:].set(fixed)
-            returns, final, failed, failure_reward = rollout(
-                ego, goal, hypotheses, actions, cfg, params_env
-            )
-            # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so a
-            # collision is never worth more than avoiding it; a live one gets the learned value
-            # (zero for the baseline).
-            if use_model:
-                terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
-                live_value = terminal_value(params, terminal, model_cfg)
-            else:
-                live_value = jnp.zeros_like(returns)
-            tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)
-            returns = returns + cfg.gamma**cfg.horizon * tail
-            weights = mppi_weights(returns, cfg.temperature)
-            return jnp.einsum("k,khd->hd", weights, actions), returns
-
-        mean, _ = jax.lax.scan(iteration, mean, jax.random.split(key, cfg.iterations))
+        shifted = jnp.concatenate([state.mean[1:], state.mean[-1:]], axis=0)
+        mean = propose(params, obs, shifted, key)
         # sanitize_action turns the NaN of a bad observation into braking on the best speed known.
         safe_ego = jnp.nan_to_num(state.obs[:4], nan=0.0, posinf=0.0, neginf=0.0)
         action, _ = sanitize_action(jnp.where(obs_ok, mean[0], jnp.nan), safe_ego, params_env)
