@@ -1,0 +1,43 @@
+"""The TOLD latent model (SPEC §3): networks, losses and the jitted update.
+
+Public API (the planner's): ``TOLDConfig``, ``encode``, ``latent_step``, ``predict_reward``,
+``q_value``, ``policy_mean``, ``policy_sample``, ``init_params`` and ``load_params``. Actions are
+in env units ([accel m/s^2, steer rad]) at this interface; see ``networks`` for the normalisation.
+"""
+
+from raytold_jax.told.agent import AgentState, init_agent, td_target, update
+from raytold_jax.told.config import TOLDConfig
+from raytold_jax.told.networks import (
+    encode,
+    init_params,
+    latent_step,
+    policy_mean,
+    policy_sample,
+    predict_reward,
+    q_value,
+)
+
+__all__ = [
+    "AgentState",
+    "TOLDConfig",
+    "encode",
+    "init_agent",
+    "init_params",
+    "latent_step",
+    "load_params",
+    "policy_mean",
+    "policy_sample",
+    "predict_reward",
+    "q_value",
+    "td_target",
+    "update",
+]
+
+
+def __getattr__(name: str):
+    # Imported lazily: the checkpoint code lives with training and imports this package.
+    if name == "load_params":
+        from raytold_jax.train.checkpoint import load_params
+
+        return load_params
+    raise AttributeError(f"module 'raytold_jax.told' has no attribute {name!r}")

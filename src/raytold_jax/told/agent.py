@@ -1,0 +1,220 @@
+"""TD-MPC2's losses and one jitted gradient update of the TOLD model.
+
+Batch layout (time-major, H = cfg.horizon, B = batch size), as ``train.buffer`` samples it:
+
+    obs         (H + 1, B, 186)  x_t .. x_{t+H}; x_{k+1} is the observation the k-th transition
+                                 reached (the terminal one where an episode ended)
+    action      (H, B, 2)        env units
+    reward      (H, B)
+    terminated  (H, B)  float    1 where the transition ended the episode for real (success,
+                                 collision, out of bounds): the TD target does not bootstrap there;
+                                 a timeout is truncation and bootstraps
+    valid       (H, B)  float    1 where transition k is in the same episode as transition 0;
+                                 every per-step loss term is masked with it
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from raytold_jax.told.config import TOLDConfig
+from raytold_jax.told.math import logits_to_value, soft_cross_entropy
+from raytold_jax.told.networks import (
+    Params,
+    encode,
+    init_params,
+    next_latent_n,
+    normalize_action,
+    policy_n,
+    q_logits_n,
+    reward_logits_n,
+    select_heads,
+)
+
+MODEL_KEYS = ("encoder", "dynamics", "reward", "q")
+
+
+@struct.dataclass
+class AgentState:
+    """Everything the update changes. A pytree; ``cfg`` is static."""
+
+    params: Params
+    model_opt: optax.OptState
+    policy_opt: optax.OptState
+    q_scale: jax.Array  # () running 5-95 percentile range of Q, normalises the policy loss
+    updates: jax.Array  # () int32, gradient updates done
+    cfg: TOLDConfig = struct.field(pytree_node=False)
+
+
+def make_optimizers(cfg: TOLDConfig) -> tuple[optax.GradientTransformation, ...]:
+    """(model optimiser, policy optimiser): Adam after global-norm clipping; the encoder learns
+    at ``encoder_lr_scale`` times the rate (TD-MPC2: a slower encoder keeps targets steady)."""
+    model = optax.chain(
+        optax.clip_by_global_norm(cfg.grad_clip_norm),
+        optax.multi_transform(
+            {"encoder": optax.adam(cfg.lr * cfg.encoder_lr_scale), "rest": optax.adam(cfg.lr)},
+            {k: "encoder" if k == "encoder" else "rest" for k in MODEL_KEYS},
+        ),
+    )
+    policy = optax.chain(
+        optax.clip_by_global_norm(cfg.grad_clip_norm), optax.adam(cfg.lr, eps=1e-5)
+    )
+    return model, policy
+
+
+def init_agent(key: jax.Array, cfg: TOLDConfig) -> AgentState:
+    """Fresh parameters, optimiser states and a unit Q scale."""
+    params = init_params(key, cfg)
+    model_tx, policy_tx = make_optimizers(cfg)
+    return AgentState(
+        params=params,
+        model_opt=model_tx.init({k: params[k] for k in MODEL_KEYS}),
+        policy_opt=policy_tx.init(params["policy"]),
+        q_scale=jnp.ones((), jnp.float32),
+        updates=jnp.zeros((), jnp.int32),
+        cfg=cfg,
+    )
+
+
+def td_target(
+    params: Params,
+    next_z: jax.Array,
+    reward: jax.Array,
+    terminated: jax.Array,
+    key: jax.Array,
+    cfg: TOLDConfig,
+) -> jax.Array:
+    """r + γ (1 - terminated) min of 2 random target heads at (z', a' ~ π(z')).
+
+    next_z (..., latent), reward and terminated (...) -> target (...) in reward units. A
+    terminated transition's target is its reward alone: nothing after a true end is bootstrapped.
+    """
+    k_pi, k_heads = jax.random.split(key)
+    _, next_a, _ = policy_n(params, next_z, k_pi, cfg)
+    heads = select_heads(params["target_q"], k_heads, cfg)
+    values = logits_to_value(q_logits_n(heads, next_z, next_a, cfg), cfg)
+    return reward + cfg.gamma * (1.0 - terminated) * jnp.min(values, axis=0)
+
+
+def _weighted(per_step: jax.Array, valid: jax.Array, rho: float) -> jax.Array:
+    """Σ_t ρ^t · masked-mean_b(per_step[t]) / T for per_step, valid (T, B)."""
+    t = per_step.shape[0]
+    means = jnp.sum(per_step * valid, axis=1) / jnp.maximum(jnp.sum(valid, axis=1), 1.0)
+    return jnp.sum(rho ** jnp.arange(t) * means) / t
+
+
+def _model_loss(
+    model_params: Params, params: Params, batch: dict, key: jax.Array, cfg: TOLDConfig
+) -> tuple[jax.Array, dict]:
+    p = {**params, **model_params}
+    valid = batch["valid"]
+    a_n = normalize_action(batch["action"], cfg)
+    # Targets from the online encoder without gradient (TD-MPC2).
+    next_z = jax.lax.stop_gradient(encode(p, batch["obs"][1:], cfg))
+    targets = jax.lax.stop_gradient(
+        td_target(p, next_z, batch["reward"], batch["terminated"], key, cfg)
+    )
+
+    def rollout(z: jax.Array, a: jax.Array) -> tuple[jax.Array, jax.Array]:
+        z = next_latent_n(p, z, a, cfg)
+        return z, z
+
+    z0 = encode(p, batch["obs"][0], cfg)
+    _, z_pred = jax.lax.scan(rollout, z0, a_n)  # (H, B, latent)
+    zs = jnp.concatenate([z0[None], z_pred])  # (H + 1, B, latent)
+
+    consistency = _weighted(jnp.mean((z_pred - next_z) ** 2, axis=-1), valid, cfg.rho)
+    reward_ce = soft_cross_entropy(reward_logits_n(p, zs[:-1], a_n, cfg), batch["reward"], cfg)
+    q_ce = soft_cross_entropy(q_logits_n(p["q"], zs[:-1], a_n, cfg), targets[None], cfg)
+    reward_loss = _weighted(reward_ce, valid, cfg.rho)
+    value_loss = _weighted(jnp.mean(q_ce, axis=0), valid, cfg.rho)
+    total = (
+        cfg.consistency_coef * consistency
+        + cfg.reward_coef * reward_loss
+        + cfg.value_coef * value_loss
+    )
+    aux = {
+        "zs": zs,
+        "consistency_loss": consistency,
+        "reward_loss": reward_loss,
+        "value_loss": value_loss,
+        "model_loss": total,
+        "td_target_mean": jnp.sum(targets * valid) / jnp.maximum(jnp.sum(valid), 1.0),
+    }
+    return total, aux
+
+
+def _policy_loss(
+    policy_params: Params,
+    params: Params,
+    zs: jax.Array,
+    valid: jax.Array,
+    q_scale: jax.Array,
+    key: jax.Array,
+    cfg: TOLDConfig,
+) -> tuple[jax.Array, dict]:
+    """-(Q / scale + entropy_coef · entropy), ρ-weighted over the H + 1 latents; Q heads frozen."""
+    k_pi, k_heads = jax.random.split(key)
+    p = {**params, "policy": policy_params}
+    _, a, log_prob = policy_n(p, zs, k_pi, cfg)
+    heads = jax.lax.stop_gradient(select_heads(p["q"], k_heads, cfg))
+    q = jnp.mean(logits_to_value(q_logits_n(heads, zs, a, cfg), cfg), axis=0)  # (H + 1, B)
+    # TD-MPC2's RunningScale: EMA of the 5-95 percentile range of Q on the first latent, so the
+    # policy's step size does not depend on the reward scale (returns here reach thousands).
+    spread = jnp.percentile(q[0], 95) - jnp.percentile(q[0], 5)
+    scale = jax.lax.stop_gradient(q_scale + cfg.tau * (spread - q_scale))
+    # TD-MPC2 scales the entropy by the action dimension.
+    entropy = -log_prob * cfg.action_dim
+    per_step = -(cfg.entropy_coef * entropy + q / jnp.maximum(scale, 1.0))
+    step_valid = jnp.concatenate([valid, valid[-1:]])  # z_{t+H} belongs with transition H - 1
+    loss = _weighted(per_step, step_valid, cfg.rho)
+    aux = {
+        "q_scale": scale,
+        "q_mean": jnp.mean(q[0]),
+        "entropy": jnp.mean(entropy[0]),
+        "policy_loss": loss,
+    }
+    return loss, aux
+
+
+def update(state: AgentState, batch: dict, key: jax.Array) -> tuple[AgentState, dict]:
+    """One gradient step on the model (consistency + reward + value), one on the policy prior,
+    then the EMA of the target Q heads. Returns the new state and scalar metrics."""
+    cfg = state.cfg
+    params = state.params
+    k_model, k_pi = jax.random.split(key)
+    model_params = {k: params[k] for k in MODEL_KEYS}
+    (_, aux), grads = jax.value_and_grad(_model_loss, has_aux=True)(
+        model_params, params, batch, k_model, cfg
+    )
+    model_tx, policy_tx = make_optimizers(cfg)
+    updates, model_opt = model_tx.update(grads, state.model_opt, model_params)
+    model_params = optax.apply_updates(model_params, updates)
+    params = {**params, **model_params}
+
+    zs = jax.lax.stop_gradient(aux.pop("zs"))
+    (_, pi_aux), pi_grads = jax.value_and_grad(_policy_loss, has_aux=True)(
+        params["policy"], params, zs, batch["valid"], state.q_scale, k_pi, cfg
+    )
+    pi_updates, policy_opt = policy_tx.update(pi_grads, state.policy_opt, params["policy"])
+    params["policy"] = optax.apply_updates(params["policy"], pi_updates)
+    params["target_q"] = jax.tree.map(
+        lambda t, q: t + cfg.tau * (q - t), params["target_q"], params["q"]
+    )
+    metrics = {
+        **aux,
+        **pi_aux,
+        "model_grad_norm": optax.global_norm(grads),
+        "policy_grad_norm": optax.global_norm(pi_grads),
+    }
+    new_state = state.replace(
+        params=params,
+        model_opt=model_opt,
+        policy_opt=policy_opt,
+        q_scale=pi_aux["q_scale"],
+        updates=state.updates + 1,
+    )
+    return new_state, metrics

@@ -1,0 +1,150 @@
+"""Hyper-parameters of the TOLD model and its update (SPEC §3, paper Table I, TD-MPC2)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+ACTIVATIONS = ("mish", "silu")
+
+
+@dataclass(frozen=True)
+class TOLDConfig:
+    """Sizes, loss weights and optimiser of the latent model. Validated at construction.
+
+    Defaults are the paper preset (Table I where it speaks, TD-MPC2's defaults elsewhere).
+    Actions inside the model are normalised to [-1, 1] by dividing by ``action_scale``; the
+    public functions of ``raytold_jax.told`` take and return env units ([m/s^2, rad]).
+    """
+
+    # Observation layout (SPEC §1) and the env constants the normaliser divides by.
+    n_beams: int = 60
+    lidar_range: float = 10.0  # m, EnvParams.lidar_range
+    v_max: float = 3.0  # m/s, EnvParams.v_max
+    arena_x: tuple[float, float] = (0.0, 20.0)  # m
+    arena_y: tuple[float, float] = (-5.0, 5.0)  # m
+    # Obstacle speeds reach pref_speed_max * speed_cap_factor = 1.5 m/s in the default arena.
+    obstacle_speed_scale: float = 1.5  # m/s
+    action_scale: tuple[float, float] = (3.0, math.pi / 4)  # accel m/s^2, steer rad
+    # Architecture. SPEC: latent 128. TD-MPC2 5M-parameter model: 512 hidden, 5 Q heads, 101 bins.
+    latent_dim: int = 128
+    hidden_dim: int = 512
+    encoder_dim: int = 256
+    simnorm_dim: int = 8  # SimNorm group size: the latent is latent_dim / 8 softmax simplices
+    num_q: int = 5
+    num_bins: int = 101
+    vmin: float = -10.0  # two-hot support in symlog space: symexp(10) ~ 22 000 covers returns
+    vmax: float = 10.0
+    # Hidden activation: TD-MPC2's Mish, or SiLU (the same smooth shape; ~5x cheaper on XLA:CPU,
+    # where Mish's exp + log1p + tanh is a fifth of an update's time).
+    activation: str = "mish"
+    log_std_min: float = -10.0
+    log_std_max: float = 2.0
+    # Learning (TD-MPC2 defaults, lr from Table I).
+    horizon: int = 3  # latent rollout length of the loss
+    rho: float = 0.5  # per-step weight decay over the horizon
+    gamma: float = 0.99  # Table I
+    consistency_coef: float = 20.0
+    reward_coef: float = 0.1
+    value_coef: float = 0.1
+    entropy_coef: float = 1e-4
+    lr: float = 1e-4  # Table I
+    encoder_lr_scale: float = 0.3
+    grad_clip_norm: float = 20.0
+    tau: float = 0.01  # EMA rate of the target Q heads and of the policy's Q scale
+
+    def __post_init__(self) -> None:
+        positive_ints = (
+            "n_beams",
+            "latent_dim",
+            "hidden_dim",
+            "encoder_dim",
+            "simnorm_dim",
+            "num_q",
+            "horizon",
+        )
+        for name in positive_ints:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"TOLDConfig.{name} must be a positive int, got {value!r}")
+        positive = (
+            "lidar_range",
+            "v_max",
+            "obstacle_speed_scale",
+            "lr",
+            "grad_clip_norm",
+            "encoder_lr_scale",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(
+                    f"TOLDConfig.{name} must be a finite positive number, got {value!r}"
+                )
+        for name in ("consistency_coef", "reward_coef", "value_coef", "entropy_coef"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"TOLDConfig.{name} must be finite and >= 0, got {value!r}")
+        for name in ("gamma", "rho", "tau"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0 < value <= 1):
+                raise ValueError(f"TOLDConfig.{name} must lie in (0, 1], got {value!r}")
+        if self.gamma >= 1:
+            raise ValueError(f"TOLDConfig.gamma must be < 1 for a finite return, got {self.gamma}")
+        if self.latent_dim % self.simnorm_dim:
+            raise ValueError(
+                f"TOLDConfig.latent_dim ({self.latent_dim}) must be a multiple of simnorm_dim "
+                f"({self.simnorm_dim})"
+            )
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"TOLDConfig.activation must be one of {ACTIVATIONS}, got {self.activation!r}"
+            )
+        if not isinstance(self.num_bins, int) or self.num_bins < 2:
+            raise ValueError(f"TOLDConfig.num_bins must be an int >= 2, got {self.num_bins!r}")
+        if not self.vmax > self.vmin:
+            raise ValueError(f"TOLDConfig.vmax must exceed vmin, got {self.vmax} <= {self.vmin}")
+        if not self.log_std_max > self.log_std_min:
+            raise ValueError(
+                f"TOLDConfig.log_std_max must exceed log_std_min, got {self.log_std_max}"
+            )
+        if self.num_q < 2:
+            raise ValueError(
+                f"TOLDConfig.num_q must be >= 2 (targets take 2 random heads), got {self.num_q}"
+            )
+        for name in ("arena_x", "arena_y"):
+            lo, hi = getattr(self, name)
+            if not hi > lo:
+                raise ValueError(f"TOLDConfig.{name} must be (low, high) with high > low")
+        if len(self.action_scale) != 2 or min(self.action_scale) <= 0:
+            raise ValueError(
+                f"TOLDConfig.action_scale must be two positive numbers, got {self.action_scale}"
+            )
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of the raw observation: 4 ego + 2 goal + beams + 2 * beams."""
+        return 6 + 3 * self.n_beams
+
+    @property
+    def action_dim(self) -> int:
+        return 2
+
+    @property
+    def bin_size(self) -> float:
+        return (self.vmax - self.vmin) / (self.num_bins - 1)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (tuples become lists)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TOLDConfig:
+        """Inverse of ``to_dict``; unknown keys raise ``ValueError``."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"TOLDConfig has no field(s) {sorted(unknown)}")
+        tuples = {"arena_x", "arena_y", "action_scale"}
+        return cls(**{k: tuple(v) if k in tuples else v for k, v in data.items()})

@@ -1,0 +1,44 @@
+"""``python -m raytold_jax.train --preset {cpu,paper,smoke} --run-dir DIR`` (``make train``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from raytold_jax.train.checkpoint import ConfigMismatchError
+from raytold_jax.train.config import PRESETS, preset
+from raytold_jax.train.loop import TrainingDivergedError, train
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
+    parser.add_argument("--run-dir", default=None, help="default: runs/<preset>")
+    parser.add_argument(
+        "--total-steps", type=int, default=None, help="override the preset's run length"
+    )
+    parser.add_argument("--seed", type=int, default=None)
+    args = parser.parse_args(argv)
+    overrides = {}
+    if args.total_steps is not None:
+        overrides["total_steps"] = args.total_steps
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    cfg = preset(args.preset, **overrides)
+    run_dir = args.run_dir or f"runs/{args.preset}"
+    print(
+        f"preset {args.preset}: {cfg.total_steps} steps x {cfg.n_envs} envs "
+        f"({cfg.env_steps} env steps), {cfg.updates_per_step} update(s)/step -> {run_dir}",
+        flush=True,
+    )
+    try:
+        summary = train(cfg, run_dir)
+    except (TrainingDivergedError, ConfigMismatchError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"done: step {summary.get('step')}, success rate {summary.get('success_rate')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

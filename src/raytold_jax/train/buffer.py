@@ -1,0 +1,115 @@
+"""Jittable replay ring buffer of transitions from all parallel envs (SPEC §4).
+
+Storage is time-major per env: row r holds the n_envs transitions written by the r-th ``add``
+(modulo wrap-around), so consecutive rows of one env column are consecutive steps of that env.
+A sampled window is H consecutive transitions of one env column, oldest-first inside the rows
+written so far (it never runs across the write pointer, so it wraps correctly at capacity). A
+window may run past the end of an episode: ``valid`` masks every transition after the first
+``done`` in it, so no loss ever mixes two episodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class BufferState:
+    """Arrays (rows, n_envs, ...) and the ring's write pointer and fill level (in rows)."""
+
+    obs: jax.Array  # (rows, n_envs, obs_dim) x_t
+    next_obs: jax.Array  # (rows, n_envs, obs_dim) what the step reached (terminal obs at an end)
+    action: jax.Array  # (rows, n_envs, action_dim) env units
+    reward: jax.Array  # (rows, n_envs)
+    terminated: jax.Array  # (rows, n_envs) bool: success / collision / out of bounds
+    done: jax.Array  # (rows, n_envs) bool: terminated or truncated (timeout)
+    ptr: jax.Array  # () int32, next row to write
+    size: jax.Array  # () int32, rows written so far, at most ``rows``
+
+
+@dataclass(frozen=True)
+class ReplayBuffer:
+    """Pure ``init / add / sample`` over a ``BufferState``.
+
+    ``capacity`` is in transitions and is rounded down to a multiple of ``n_envs``; ``horizon``
+    is H, the number of transitions per sampled window (H + 1 observations).
+    """
+
+    capacity: int
+    n_envs: int
+    obs_dim: int
+    horizon: int
+    action_dim: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("capacity", "n_envs", "obs_dim", "horizon", "action_dim"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"ReplayBuffer.{name} must be a positive int, got {value!r}")
+        if self.rows < self.horizon:
+            raise ValueError(
+                f"ReplayBuffer.capacity ({self.capacity}) must hold at least horizon "
+                f"({self.horizon}) rows of n_envs ({self.n_envs}) transitions"
+            )
+
+    @property
+    def rows(self) -> int:
+        return self.capacity // self.n_envs
+
+    def init(self) -> BufferState:
+        r, n = self.rows, self.n_envs
+        return BufferState(
+            obs=jnp.zeros((r, n, self.obs_dim), jnp.float32),
+            next_obs=jnp.zeros((r, n, self.obs_dim), jnp.float32),
+            action=jnp.zeros((r, n, self.action_dim), jnp.float32),
+            reward=jnp.zeros((r, n), jnp.float32),
+            terminated=jnp.zeros((r, n), bool),
+            done=jnp.zeros((r, n), bool),
+            ptr=jnp.zeros((), jnp.int32),
+            size=jnp.zeros((), jnp.int32),
+        )
+
+    def add(self, state: BufferState, transition: dict[str, jax.Array]) -> BufferState:
+        """Write one step of every env: ``transition`` has the keys of the stored arrays, each
+        (n_envs, ...); it overwrites the oldest row once the buffer is full."""
+
+        def put(buf: jax.Array, value: jax.Array) -> jax.Array:
+            return jax.lax.dynamic_update_index_in_dim(buf, value.astype(buf.dtype), state.ptr, 0)
+
+        fields = ("obs", "next_obs", "action", "reward", "terminated", "done")
+        return state.replace(
+            **{f: put(getattr(state, f), transition[f]) for f in fields},
+            ptr=(state.ptr + 1) % self.rows,
+            size=jnp.minimum(state.size + 1, self.rows),
+        )
+
+    def sample(self, state: BufferState, key: jax.Array, batch_size: int) -> dict[str, jax.Array]:
+        """``batch_size`` windows of H transitions, time-major (see ``told.agent`` for the layout):
+        obs (H + 1, B, obs_dim), action (H, B, 2), reward / terminated / valid (H, B) float32.
+
+        Needs ``size >= H`` rows (the training loop's seed phase guarantees it).
+        """
+        k_env, k_start = jax.random.split(key)
+        env = jax.random.randint(k_env, (batch_size,), 0, self.n_envs)
+        # Logical start j counts from the oldest row; windows lie inside the written rows.
+        start = jax.random.randint(k_start, (batch_size,), 0, state.size - self.horizon + 1)
+        oldest = (state.ptr - state.size) % self.rows
+        rows = (oldest + start[None, :] + jnp.arange(self.horizon)[:, None]) % self.rows  # (H, B)
+
+        def gather(buf: jax.Array) -> jax.Array:
+            return buf[rows, env[None, :]]
+
+        done = gather(state.done).astype(jnp.float32)
+        # valid[k] = no episode end among transitions 0 .. k-1 of the window.
+        valid = jnp.cumprod(jnp.concatenate([jnp.ones_like(done[:1]), 1.0 - done[:-1]]), axis=0)
+        return {
+            "obs": jnp.concatenate([state.obs[rows[:1], env[None, :]], gather(state.next_obs)]),
+            "action": gather(state.action),
+            "reward": gather(state.reward),
+            "terminated": gather(state.terminated).astype(jnp.float32),
+            "valid": valid,
+        }

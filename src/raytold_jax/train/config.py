@@ -1,0 +1,171 @@
+"""Training configuration and the ``paper`` / ``cpu`` / ``smoke`` presets (SPEC §3-§4)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from raytold_jax.env import EnvParams
+from raytold_jax.told.config import TOLDConfig
+
+BEHAVIOURS = ("policy",)
+# Fields that only say how long to run and how often to report; a resumed run may change them.
+SCHEDULE_FIELDS = ("total_steps", "log_every", "ckpt_every")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. A *step* is one jitted train step: one env step in each of the
+    ``n_envs`` envs, one buffer write and ``updates_per_step`` gradient updates (none during the
+    first ``seed_steps`` steps, which act uniformly at random)."""
+
+    told: TOLDConfig = field(default_factory=TOLDConfig)
+    env: EnvParams = field(default_factory=EnvParams)
+    n_envs: int = 256
+    batch_size: int = 256
+    buffer_capacity: int = 50_000  # transitions, all envs together
+    total_steps: int = 20_000  # seed steps included
+    seed_steps: int = 40
+    updates_per_step: int = 1
+    # Behaviour: a sample of the policy prior plus Gaussian noise of this std (normalised action
+    # units, i.e. a fraction of [3 m/s^2, pi/4 rad]), so exploration survives a policy whose
+    # std has shrunk.
+    behaviour: str = "policy"
+    explore_std: float = 0.1
+    # Fresh episodes generated per step for the reset pool (``train.envs``): a reset costs ~80
+    # env steps, so finished episodes draw from a pool refilled at this rate instead.
+    resets_per_step: int = 16
+    log_every: int = 50
+    ckpt_every: int = 500
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        ints = (
+            "n_envs",
+            "batch_size",
+            "buffer_capacity",
+            "total_steps",
+            "seed_steps",
+            "updates_per_step",
+            "resets_per_step",
+            "log_every",
+            "ckpt_every",
+        )
+        for name in ints:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"TrainConfig.{name} must be a positive int, got {value!r}")
+        if not isinstance(self.seed, int):
+            raise ValueError(f"TrainConfig.seed must be an int, got {self.seed!r}")
+        if self.behaviour not in BEHAVIOURS:
+            raise ValueError(
+                f"TrainConfig.behaviour must be one of {BEHAVIOURS}, got {self.behaviour!r}"
+            )
+        if not (math.isfinite(self.explore_std) and self.explore_std >= 0):
+            raise ValueError(f"TrainConfig.explore_std must be >= 0, got {self.explore_std!r}")
+        if self.buffer_capacity // self.n_envs < max(self.told.horizon, self.seed_steps):
+            raise ValueError(
+                "TrainConfig.buffer_capacity must hold seed_steps and horizon rows of n_envs "
+                f"transitions, got {self.buffer_capacity} for {self.n_envs} envs"
+            )
+        if self.seed_steps < self.told.horizon:
+            raise ValueError(
+                f"TrainConfig.seed_steps ({self.seed_steps}) must be >= told.horizon "
+                f"({self.told.horizon}) so that the first update can sample a window"
+            )
+        if self.ckpt_every % self.log_every:
+            raise ValueError(
+                f"TrainConfig.ckpt_every ({self.ckpt_every}) must be a multiple of log_every "
+                f"({self.log_every}): a checkpoint is written only after its losses were checked"
+            )
+        env, told = self.env, self.told
+        pairs = {
+            "n_beams": (told.n_beams, env.n_beams),
+            "lidar_range": (told.lidar_range, env.lidar_range),
+            "v_max": (told.v_max, env.v_max),
+            "arena_x": (told.arena_x, (env.x_min, env.x_max)),
+            "arena_y": (told.arena_y, (env.y_min, env.y_max)),
+            "action_scale": (told.action_scale, (env.accel_max, env.steer_max)),
+        }
+        for name, (mine, theirs) in pairs.items():
+            a, b = _flat(mine), _flat(theirs)
+            same = len(a) == len(b) and all(
+                math.isclose(x, y, rel_tol=1e-6) for x, y in zip(a, b, strict=True)
+            )
+            if not same:
+                raise ValueError(
+                    f"TrainConfig.told.{name} ({mine}) must match the env's ({theirs})"
+                )
+
+    @property
+    def env_steps(self) -> int:
+        """Environment transitions over the whole run."""
+        return self.total_steps * self.n_envs
+
+    def to_dict(self) -> dict:
+        """JSON-ready nested dict."""
+        data = dataclasses.asdict(self)
+        data["env"] = {f.name: getattr(self.env, f.name) for f in dataclasses.fields(self.env)}
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TrainConfig:
+        data = dict(data)
+        told = TOLDConfig.from_dict(data.pop("told"))
+        env = EnvParams(**data.pop("env"))
+        return cls(told=told, env=env, **data)
+
+
+def _flat(value: object) -> tuple[float, ...]:
+    return tuple(float(x) for x in value) if isinstance(value, tuple) else (float(value),)
+
+
+def _paper() -> TrainConfig:
+    # Table I: 256 envs, batch 256, lr 1e-4, buffer 50 000, latent 128; TD-MPC2 5M-model sizes.
+    return TrainConfig()
+
+
+def _cpu() -> TrainConfig:
+    # Sized for <= 60 min on a 2-core CPU (see BENCHMARKS.md): smaller MLPs, SiLU instead of Mish
+    # (5x cheaper on XLA:CPU), 2 Q heads, 16 envs, one update per step.
+    told = TOLDConfig(hidden_dim=256, encoder_dim=256, num_q=2, activation="silu", lr=3e-4)
+    return TrainConfig(
+        told=told,
+        n_envs=16,
+        batch_size=128,
+        buffer_capacity=50_000,
+        total_steps=20_000,
+        seed_steps=100,
+        resets_per_step=1,
+        log_every=100,
+        ckpt_every=1_000,
+    )
+
+
+def _smoke() -> TrainConfig:
+    # Under a minute end to end: tiny networks, a few envs, a few dozen steps.
+    told = TOLDConfig(
+        latent_dim=16, hidden_dim=32, encoder_dim=32, num_q=2, num_bins=21, activation="silu"
+    )
+    return TrainConfig(
+        told=told,
+        n_envs=4,
+        batch_size=16,
+        buffer_capacity=400,
+        total_steps=60,
+        seed_steps=10,
+        resets_per_step=1,
+        log_every=10,
+        ckpt_every=20,
+    )
+
+
+PRESETS = {"paper": _paper, "cpu": _cpu, "smoke": _smoke}
+
+
+def preset(name: str, **overrides: object) -> TrainConfig:
+    """The named preset with top-level fields replaced by ``overrides``."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return dataclasses.replace(PRESETS[name](), **overrides)

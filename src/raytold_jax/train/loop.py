@@ -1,0 +1,276 @@
+"""The training loop (SPEC §4): one jitted XLA program per train step, the host only logs and
+checkpoints.
+
+A train step collects one env step from each of the ``n_envs`` envs with the behaviour policy
+(uniform random actions during the first ``seed_steps`` steps), writes the replay buffer and runs
+``updates_per_step`` gradient updates (none during the seed phase).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from tqdm import tqdm
+
+from raytold_jax.env import EnvState
+from raytold_jax.told.agent import AgentState, init_agent, update
+from raytold_jax.told.networks import denormalize_action, encode, policy_sample
+from raytold_jax.train.buffer import BufferState, ReplayBuffer
+from raytold_jax.train.checkpoint import checkpoint_manager, restore_checkpoint, save_checkpoint
+from raytold_jax.train.config import TrainConfig
+from raytold_jax.train.envs import ResetPool, init_envs, step_envs
+
+METRICS_FILE = "metrics.jsonl"
+OUTCOMES = ("success", "collision", "out_of_bounds", "timeout")
+
+
+class TrainingDivergedError(FloatingPointError):
+    """A loss became NaN or infinite."""
+
+
+@struct.dataclass
+class Carry:
+    """Everything a train step reads and writes (a pytree, donated to each step)."""
+
+    agent: AgentState
+    buffer: BufferState
+    env_state: EnvState
+    obs: jax.Array  # (n_envs, 186) current observations
+    pool: ResetPool
+    key: jax.Array
+    episode_return: jax.Array  # (n_envs,) undiscounted return so far
+    episode_length: jax.Array  # (n_envs,) int32
+
+
+@dataclass(frozen=True)
+class Trainer:
+    """The pure pieces of a run: ``init(key) -> carry`` and ``step(carry, random_actions, learn)
+    -> (carry, metrics)``, one env step in every env, a buffer write and, where ``learn``,
+    ``updates_per_step`` gradient updates. Both flags are traced, so every phase (seed: random
+    actions, no update; buffer refill after a resume: policy, no update; training) runs the same
+    compiled program."""
+
+    cfg: TrainConfig
+    buffer: ReplayBuffer
+
+    def init(self, key: jax.Array) -> Carry:
+        cfg = self.cfg
+        k_agent, k_env, k_run = jax.random.split(key, 3)
+        obs, env_state, pool = init_envs(k_env, cfg.n_envs, cfg.n_envs, cfg.env)
+        return Carry(
+            agent=init_agent(k_agent, cfg.told),
+            buffer=self.buffer.init(),
+            env_state=env_state,
+            obs=obs,
+            pool=pool,
+            key=k_run,
+            episode_return=jnp.zeros(cfg.n_envs),
+            episode_length=jnp.zeros(cfg.n_envs, jnp.int32),
+        )
+
+    def behaviour(self, params: dict, obs: jax.Array, key: jax.Array) -> jax.Array:
+        """Policy-prior sample plus ``explore_std`` Gaussian noise, clipped: (n, 2) env units."""
+        told = self.cfg.told
+        k_pi, k_noise = jax.random.split(key)
+        action = policy_sample(params, encode(params, obs, told), k_pi, told)
+        noise = denormalize_action(
+            self.cfg.explore_std * jax.random.normal(k_noise, action.shape), told
+        )
+        bound = jnp.asarray(told.action_scale)
+        return jnp.clip(action + noise, -bound, bound)
+
+    def step(self, carry: Carry, random_actions: jax.Array, learn: jax.Array) -> tuple[Carry, dict]:
+        cfg = self.cfg
+        key, k_act, k_env, k_updates = jax.random.split(carry.key, 4)
+        bound = jnp.asarray(cfg.told.action_scale)
+        uniform = jax.random.uniform(k_act, (cfg.n_envs, 2), minval=-bound, maxval=bound)
+        action = jnp.where(
+            random_actions, uniform, self.behaviour(carry.agent.params, carry.obs, k_act)
+        )
+        obs, env_state, reward, done, info, pool = step_envs(
+            k_env, carry.env_state, action, carry.pool, cfg.env, cfg.resets_per_step
+        )
+        buffer = self.buffer.add(
+            carry.buffer,
+            {
+                "obs": carry.obs,
+                "next_obs": info["terminal_obs"],
+                "action": action,
+                "reward": reward,
+                "terminated": info["terminated"],
+                "done": done,
+            },
+        )
+
+        def one_update(agent: AgentState, k: jax.Array) -> tuple[AgentState, dict]:
+            k_sample, k_update = jax.random.split(k)
+            batch = self.buffer.sample(buffer, k_sample, cfg.batch_size)
+            return update(agent, batch, k_update)
+
+        def learn_fn(agent: AgentState) -> tuple[AgentState, dict]:
+            agent, losses = jax.lax.scan(
+                one_update, agent, jax.random.split(k_updates, cfg.updates_per_step)
+            )
+            return agent, jax.tree.map(jnp.mean, losses)
+
+        def skip_fn(agent: AgentState) -> tuple[AgentState, dict]:
+            shapes = jax.eval_shape(learn_fn, agent)[1]
+            return agent, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+        agent, losses = jax.lax.cond(learn, learn_fn, skip_fn, carry.agent)
+        episode_return = carry.episode_return + reward
+        episode_length = carry.episode_length + 1
+        finished = done.astype(jnp.float32)
+        metrics = {
+            "episodes": jnp.sum(finished),
+            "return_sum": jnp.sum(finished * episode_return),
+            "length_sum": jnp.sum(finished * episode_length),
+            "reward_mean": jnp.mean(reward),
+            **{f"{o}_count": jnp.sum(finished * info[o]) for o in OUTCOMES},
+            **losses,
+        }
+        carry = Carry(
+            agent=agent,
+            buffer=buffer,
+            env_state=env_state,
+            obs=obs,
+            pool=pool,
+            key=key,
+            episode_return=jnp.where(done, 0.0, episode_return),
+            episode_length=jnp.where(done, 0, episode_length),
+        )
+        return carry, metrics
+
+
+def make_train(cfg: TrainConfig) -> Trainer:
+    """The ``Trainer`` of ``cfg`` (its functions are pure; jit them, donating the carry)."""
+    buffer = ReplayBuffer(cfg.buffer_capacity, cfg.n_envs, cfg.told.obs_dim, cfg.told.horizon)
+    return Trainer(cfg, buffer)
+
+
+def _summarise(history: list[tuple[dict, bool]], n_envs: int, wall: float) -> dict[str, Any]:
+    """Host-side reduction of one logging interval's per-step ``(metrics, learned)``: episode
+    outcomes over the episodes that ended in it, losses over the steps that updated."""
+    rows = jax.device_get([m for m, _ in history])
+    learned = [m for m, (_, did) in zip(rows, history, strict=True) if did]
+    counts = {k: float(sum(r[k] for r in rows)) for k in rows[0] if k.endswith(("_count", "_sum"))}
+    episodes = float(sum(r["episodes"] for r in rows))
+    out: dict[str, Any] = {"episodes": int(episodes)}
+    for o in OUTCOMES:
+        out[f"{o}_rate"] = counts[f"{o}_count"] / episodes if episodes else None
+    out["episode_return"] = counts["return_sum"] / episodes if episodes else None
+    out["episode_length"] = counts["length_sum"] / episodes if episodes else None
+    out["reward_mean"] = float(np.mean([r["reward_mean"] for r in rows]))
+    skip = {"episodes", "reward_mean"} | set(counts)
+    for k in rows[0]:
+        if k not in skip and learned:
+            out[k] = float(np.mean([r[k] for r in learned]))
+    out["env_steps_per_s"] = len(rows) * n_envs / wall
+    return out
+
+
+LOSS_KEYS = ("consistency_loss", "reward_loss", "value_loss", "policy_loss", "model_loss")
+
+
+def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) training in ``run_dir`` until ``cfg.total_steps``; returns the last
+    logged metrics. Writes ``RUN_DIR/metrics.jsonl`` and checkpoints every ``ckpt_every`` steps.
+
+    Raises ``TrainingDivergedError`` on a non-finite loss (the last good checkpoint stays) and
+    ``checkpoint.ConfigMismatchError`` for a checkpoint written under another config.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    trainer = make_train(cfg)
+    manager = checkpoint_manager(run_dir)
+    carry = jax.jit(trainer.init)(jax.random.key(cfg.seed))
+    step = env_steps = 0
+    resumed = manager.latest_step() is not None
+    if resumed:
+        agent, step, env_steps, key = restore_checkpoint(manager, cfg)
+        carry = carry.replace(agent=agent, key=key)
+        print(f"resumed from step {step}", flush=True)
+
+    t0 = time.perf_counter()
+    flags = (jnp.bool_(True), jnp.bool_(True))
+    step_fn = jax.jit(trainer.step, donate_argnums=0).lower(carry, *flags).compile()
+    compile_s = time.perf_counter() - t0
+    if resumed:
+        # The buffer is not checkpointed: refill it (no updates, not counted as steps) first.
+        for _ in range(cfg.seed_steps):
+            carry, _ = step_fn(carry, jnp.bool_(step < cfg.seed_steps), jnp.bool_(False))
+            env_steps += cfg.n_envs
+
+    last_good = manager.latest_step()
+    summary: dict[str, Any] = {}
+    history: list[dict] = []
+    bar = tqdm(total=cfg.total_steps, initial=step, disable=not progress, unit="step")
+    tick = time.perf_counter()
+    with (run_dir / METRICS_FILE).open("a") as log:
+        while step < cfg.total_steps:
+            seeding = step < cfg.seed_steps
+            carry, metrics = step_fn(carry, jnp.bool_(seeding), jnp.bool_(not seeding))
+            history.append((metrics, not seeding))
+            step += 1
+            env_steps += cfg.n_envs
+            bar.update(1)
+            if step % cfg.log_every and step != cfg.total_steps:
+                continue
+            jax.block_until_ready(carry)
+            wall = time.perf_counter() - tick
+            updates = sum(did for _, did in history) * cfg.updates_per_step
+            summary = _summarise(history, cfg.n_envs, wall)
+            summary = {
+                "step": step,
+                "env_steps": env_steps,
+                "updates": int(carry.agent.updates),
+                "phase": "seed" if seeding else "train",
+                "wall_s": wall,
+                "compile_s": compile_s,
+                **summary,
+                "updates_per_s": updates / wall,
+            }
+            history = []
+            bad = [k for k in LOSS_KEYS if k in summary and not np.isfinite(summary[k])]
+            if bad:
+                manager.wait_until_finished()
+                bar.close()
+                raise TrainingDivergedError(
+                    f"non-finite {', '.join(bad)} at step {step}: training stopped. The last "
+                    f"good checkpoint (step {last_good}) is kept in {run_dir}."
+                )
+            log.write(json.dumps(summary) + "\n")
+            log.flush()
+            bar.set_postfix(_postfix(summary), refresh=False)
+            if step % cfg.ckpt_every == 0 or step == cfg.total_steps:
+                save_checkpoint(manager, cfg, carry.agent, step, env_steps, carry.key)
+                last_good = step
+            tick = time.perf_counter()
+    bar.close()
+    manager.wait_until_finished()
+    manager.close()
+    return summary
+
+
+def _postfix(summary: dict[str, Any]) -> dict[str, str]:
+    def fmt(key: str, spec: str) -> str:
+        value = summary.get(key)
+        return "-" if value is None else format(value, spec)
+
+    return {
+        "succ": fmt("success_rate", ".2f"),
+        "coll": fmt("collision_rate", ".2f"),
+        "oob": fmt("out_of_bounds_rate", ".2f"),
+        "ret": fmt("episode_return", ".0f"),
+        "loss": fmt("model_loss", ".3f"),
+        "sps": fmt("env_steps_per_s", ".0f"),
+        "ups": fmt("updates_per_s", ".1f"),
+    }
