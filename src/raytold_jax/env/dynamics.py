@@ -77,15 +77,18 @@ def social_force(
     dx = pos[:, None, 0] - pos[None, :, 0]
     dy = pos[:, None, 1] - pos[None, :, 1]
     dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
-    n = pos.shape[0]
-    pair = active[:, None] & active[None, :] & ~jnp.eye(n, dtype=bool)
+    # Masks per disc, not per pair (pair masks cost XLA's CPU backend dearly): an inactive j
+    # pushes with strength 0, an inactive i's sum is dropped, and i == j needs no mask since
+    # dx = dy = 0 there makes its term exactly 0. Capping the exponent keeps that term finite
+    # (dist = 1e-6 there) for any repulsion range; for a real pair the cap binds only if the
+    # surfaces overlap by more than 60 ranges (18 m at the default range: never).
+    strength = jnp.where(active, params.repulsion_strength, 0.0)
+    exponent = jnp.minimum(-(dist - 2.0 * r) / params.repulsion_range, 60.0)
     # magnitude / dist turns (dx, dy) into the unit direction times the magnitude.
-    scale = jnp.where(
-        pair,
-        params.repulsion_strength * jnp.exp(-(dist - 2.0 * r) / params.repulsion_range) / dist,
-        0.0,
-    )
-    others = jnp.stack([jnp.sum(scale * dx, axis=1), jnp.sum(scale * dy, axis=1)], axis=-1)
+    scale = strength[None, :] * jnp.exp(exponent) / dist
+    # One reduction over both planes: XLA's CPU backend then reads `scale` once, not twice.
+    sums = jnp.sum(jnp.stack([scale * dx, scale * dy]), axis=2)  # (2, N)
+    others = jnp.where(active[:, None], sums.T, 0.0)
     return goal + walls + others
 
 

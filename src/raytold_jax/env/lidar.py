@@ -35,21 +35,40 @@ def cast_rays(
     angles = beam_angles(heading, n_beams)
     rel_x = centres[:, 0] - origin[0]
     rel_y = centres[:, 1] - origin[1]
+    inside = rel_x**2 + rel_y**2 - radius**2  # (N,), <= 0 when the origin is inside
+    origin_inside = active & (inside <= 0.0)
+    # Masks are applied per disc, not per (beam, disc) pair: an inactive disc gets an infinite
+    # `inside`, so its discriminant is -inf and no beam hits it.
+    inside = jnp.where(active, inside, jnp.inf)
     # Projection of each centre on each beam, (B, N); components kept apart to vectorise on CPU.
     along = jnp.cos(angles)[:, None] * rel_x[None, :] + jnp.sin(angles)[:, None] * rel_y[None, :]
-    inside = rel_x**2 + rel_y**2 - radius**2  # (N,), <= 0 when the origin is inside
     disc = along**2 - inside[None, :]
     entry = along - jnp.sqrt(jnp.maximum(disc, 0.0))
-    hit = active[None, :] & (disc >= 0.0) & (entry >= 0.0)
-    inside_any = active & (inside <= 0.0)
-    dist = jnp.where(hit, entry, jnp.inf)
-    dist = jnp.where(inside_any[None, :], 0.0, dist)
-    nearest = jnp.argmin(dist, axis=-1)  # (B,)
-    best = jnp.take_along_axis(dist, nearest[:, None], axis=-1)[:, 0]
+    dist = jnp.where((disc >= 0.0) & (entry >= 0.0), entry, jnp.inf)
+    best, nearest = _min_and_first_argmin(dist)
+    # An origin inside a disc sees that disc at range 0 on every beam (the first such disc, as
+    # an argmin over ranges with those discs at 0 would pick).
+    any_inside = jnp.any(origin_inside)
+    best = jnp.where(any_inside, 0.0, best)
+    nearest = jnp.where(any_inside, jnp.argmax(origin_inside), nearest)
     seen = best <= max_range
     ranges = jnp.where(seen, best, max_range)
     hit_velocities = jnp.where(seen[:, None], velocities[nearest], 0.0)
     return ranges, hit_velocities
+
+
+def _min_and_first_argmin(dist: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Row minima of ``dist`` (B, N) and the first column attaining each, like ``jnp.argmin``.
+
+    Two plain reductions instead of argmin's (value, index) pair reduction, which XLA's CPU
+    backend does not vectorise: this makes the whole scan 2-3x faster there (BENCHMARKS.md).
+    """
+    n = dist.shape[-1]
+    best = jnp.min(dist, axis=-1)
+    first = jnp.min(jnp.where(dist == best[:, None], jnp.arange(n), n), axis=-1)
+    # Every row matches somewhere (an all-inf row matches everywhere); the clamp only keeps a
+    # NaN row's index in bounds.
+    return best, jnp.minimum(first, n - 1)
 
 
 def clearance(

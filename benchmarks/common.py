@@ -1,0 +1,214 @@
+"""Shared helpers of the benchmarks: timing (medians over repeats), machine facts and the
+BENCHMARKS.md section writer.
+
+The development machine is a shared 2-core CPU, so every figure is a median over several repeats,
+the load average is recorded beside it, and comparisons with a peer library are interleaved in one
+process (each repeat times ours, then theirs) so that both see the same load.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import re
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
+
+INTRO = """# Benchmarks
+
+Measured on the development machine: a 2-core x86-64 CPU, no GPU, shared with other jobs (each
+section records the load average while it ran). Figures are medians over several repeats; ratios
+against peer libraries come from the same process, with ours and theirs timed alternately.
+Regenerate a section with the `make` command named in it; each script rewrites only its own
+section.
+"""
+
+
+@dataclass
+class Timing:
+    """Seconds per call of one timed function: the median and all repeats, plus the process CPU
+    seconds per call (CPU / wall tells how many cores it kept busy)."""
+
+    seconds: list[float] = field(default_factory=list)
+    cpu_seconds: list[float] = field(default_factory=list)
+
+    @property
+    def median(self) -> float:
+        return statistics.median(self.seconds)
+
+    @property
+    def best(self) -> float:
+        return min(self.seconds)
+
+    @property
+    def cpu_median(self) -> float:
+        return statistics.median(self.cpu_seconds)
+
+    @property
+    def cores_used(self) -> float:
+        """Process CPU time over wall time during the call (~1 for single-threaded code)."""
+        return self.cpu_median / self.median
+
+
+def time_once(fn: Callable[[], object], number: int) -> tuple[float, float]:
+    """(wall, process CPU) seconds per call, averaged over ``number`` back-to-back calls.
+
+    ``fn`` must block until its result is ready (e.g. end in ``jax.block_until_ready``).
+    """
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    for _ in range(number):
+        fn()
+    wall1, cpu1 = time.perf_counter(), time.process_time()
+    return (wall1 - wall0) / number, (cpu1 - cpu0) / number
+
+
+def interleaved(
+    fns: dict[str, Callable[[], object]],
+    repeats: int,
+    number: int | dict[str, int] = 1,
+    settle_s: float = 0.0,
+) -> dict[str, Timing]:
+    """Time each of ``fns`` ``repeats`` times, round-robin, after one warm-up call each.
+
+    Alternating the contenders inside each repeat means a change of machine load hits all of
+    them alike, so their ratio is trustworthy even when the absolute times are not.
+    ``number`` (per name or shared) is how many calls make one repeat. ``settle_s`` is slept
+    before each timed block: thread pools (OpenMP's, XLA's) spin for a while after their work,
+    and would otherwise steal the next contender's cores.
+    """
+    counts = number if isinstance(number, dict) else dict.fromkeys(fns, number)
+    for fn in fns.values():
+        fn()
+    out = {name: Timing() for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            time.sleep(settle_s)
+            wall, cpu = time_once(fn, counts[name])
+            out[name].seconds.append(wall)
+            out[name].cpu_seconds.append(cpu)
+    return out
+
+
+def time_fn(fn: Callable[[], object], repeats: int, number: int = 1) -> Timing:
+    """``interleaved`` for a single function."""
+    return interleaved({"fn": fn}, repeats, number)["fn"]
+
+
+def median_seconds(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall seconds of ``repeats`` single calls with no warm-up."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def compile_seconds(fn: Callable, *args: object, repeats: int = 3) -> float:
+    """Median seconds to trace, lower and compile ``jax.jit(fn)`` for ``args``, from scratch.
+
+    JAX keeps compiled programs in process-wide caches (keyed by the lowered program, so a fresh
+    ``jax.jit`` wrapper still hits them): they are cleared before each compile. Functions jitted
+    earlier recompile on their next call, so measure compile times first.
+    """
+    import jax
+
+    def once() -> None:
+        jax.clear_caches()
+        jax.jit(fn).lower(*args).compile()
+
+    return median_seconds(once, repeats)
+
+
+def load_average() -> str:
+    """The 1/5/15-minute load averages, e.g. '3.1 / 2.8 / 2.5'."""
+    return " / ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def cpu_model() -> str:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or "unknown CPU"
+    match = re.search(r"^model name\s*:\s*(.+)$", text, re.MULTILINE)
+    return match.group(1).strip() if match else platform.processor() or "unknown CPU"
+
+
+def machine_info() -> dict[str, str]:
+    """Facts worth printing beside a figure: CPU, cores, Python and library versions."""
+    import jax
+
+    return {
+        "cpu": cpu_model(),
+        "cores": str(os.cpu_count()),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jax devices": ", ".join(str(d) for d in jax.devices()),
+    }
+
+
+def section_preamble(command: str, extra: Sequence[str] = ()) -> list[str]:
+    """The lines that open every section: the command, the date, the machine and its load."""
+    info = machine_info()
+    lines = [
+        f"Command: `{command}` — {datetime.date.today().isoformat()}.",
+        f"Machine: {info['cpu']}, {info['cores']} cores, no GPU (JAX devices: "
+        f"{info['jax devices']}); Python {info['python']}, JAX {info['jax']}.",
+        f"Load average at the end of the run (1/5/15 min): {load_average()}.",
+    ]
+    lines.extend(extra)
+    return lines
+
+
+def write_section(heading: str, body: str, path: Path = BENCHMARKS_MD) -> None:
+    """Replace the section that starts with ``heading`` (a '## ...' line) up to the next '## '
+    heading, or append it; create the file with the intro if missing. Other sections are kept
+    byte for byte, since other scripts own them."""
+    if not heading.startswith("## "):
+        raise ValueError(f"section heading must start with '## ', got {heading!r}")
+    text = path.read_text() if path.exists() else INTRO
+    section = f"{heading}\n\n{body.strip()}\n"
+    lines = text.splitlines(keepends=True)
+    start = next((i for i, line in enumerate(lines) if line.rstrip("\n") == heading), None)
+    if start is None:
+        text = text.rstrip("\n") + "\n\n" + section
+    else:
+        end = next(
+            (i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines)
+        )
+        tail = "".join(lines[end:])
+        text = "".join(lines[:start]) + section + ("\n" + tail if tail else "")
+    path.write_text(text)
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A GitHub-flavoured Markdown table."""
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+def fmt_rate(x: float) -> str:
+    """A throughput with thousands separators and 3 significant digits, e.g. '123 000'."""
+    if x >= 1000:
+        digits = len(str(int(x)))
+        return f"{round(x, 3 - digits):,.0f}".replace(",", " ")
+    return f"{x:.3g}"
+
+
+def fmt_ms(seconds: float) -> str:
+    return f"{seconds * 1e3:.3g} ms" if seconds >= 1e-3 else f"{seconds * 1e6:.3g} µs"
+
+
+def quick_mode() -> bool:
+    """True with ``--quick`` on the command line or ``BENCH_QUICK=1``: few repeats, no file write
+    (for development on a busy machine)."""
+    return "--quick" in sys.argv or os.environ.get("BENCH_QUICK") == "1"
