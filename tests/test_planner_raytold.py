@@ -1,0 +1,167 @@
+"""RAY-TOLD planning (issue 5): the policy mixture, the terminal value and its observation."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from raytold_jax.env import EnvParams, observe, reset, split_observation
+from raytold_jax.planner import (
+    PlannerConfig,
+    hypotheses_from_observation,
+    init_plan_state,
+    make_plan,
+    terminal_observations,
+)
+from raytold_jax.planner.mppi import optimise
+from raytold_jax.told import init_params
+from raytold_jax.told.normalize import normalize_observation
+from raytold_jax.train.config import preset
+
+PARAMS = EnvParams()
+MODEL_CFG = preset("smoke").told
+SMALL = dict(num_samples=64, horizon=10, iterations=2)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    obs, state = reset(jax.random.PRNGKey(11), PARAMS)
+    return obs, state
+
+
+@pytest.fixture(scope="module")
+def model_params():
+    return init_params(jax.random.PRNGKey(0), MODEL_CFG)
+
+
+def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
+    obs, _ = scene
+    zero = jax.tree.map(jnp.zeros_like, model_params)
+    baseline = make_plan(PlannerConfig(**SMALL), PARAMS)
+    value_only = make_plan(PlannerConfig(method="raytold", alpha=0.0, **SMALL), PARAMS, MODEL_CFG)
+    state = init_plan_state(obs, PlannerConfig(**SMALL))
+    for seed in range(3):
+        key = jax.random.PRNGKey(seed)
+        a_base, s_base = jax.jit(baseline)(None, state, key)
+        a_value, s_value = jax.jit(value_only)(zero, state, key)
+        np.testing.assert_allclose(a_value, a_base, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(s_value.mean, s_base.mean, rtol=1e-6, atol=1e-6)
+    # A non-zero value function changes the choice (TD-MPC2 zero-initialises the value heads'
+    # last layer, so perturb every weight to get one).
+    leaves, tree = jax.tree.flatten(model_params)
+    keys = jax.random.split(jax.random.PRNGKey(5), len(leaves))
+    noisy = jax.tree.unflatten(
+        tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
+    )
+    a_random, _ = jax.jit(value_only)(noisy, state, jax.random.PRNGKey(0))
+    assert not np.allclose(a_random, jax.jit(baseline)(None, state, jax.random.PRNGKey(0))[0])
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.2, 0.5])
+def test_floor_alpha_k_samples_are_centred_on_u_pi(alpha):
+    cfg = PlannerConfig(
+        method="raytold", alpha=alpha, noise_std=(0.0, 0.0), anchor_samples=False, **SMALL
+    )
+    mean = jnp.full((cfg.horizon, 2), 0.5)
+    u_pi = jnp.full((cfg.horizon, 2), -0.7)
+    bounds = jnp.array([3.0, 0.785])
+    # Uniform weights over noise-free samples: new mean = (n u_pi + (K - n) mean) / K exactly.
+    n = int(np.floor(alpha * cfg.num_samples))
+    assert cfg.num_policy_samples == n
+    result = optimise(
+        mean,
+        u_pi,
+        jnp.zeros((0, cfg.horizon, 2)),
+        lambda a: jnp.zeros(a.shape[0]),
+        jax.random.PRNGKey(0),
+        cfg.replace(iterations=1),
+        bounds,
+    )
+    expected = (n * -0.7 + (cfg.num_samples - n) * 0.5) / cfg.num_samples
+    np.testing.assert_allclose(result, expected, rtol=1e-5)
+
+
+def test_noisy_policy_samples_scatter_around_u_pi():
+    cfg = PlannerConfig(
+        method="raytold",
+        alpha=0.25,
+        anchor_samples=False,
+        iterations=1,
+        num_samples=512,
+        horizon=10,
+        noise_correlation=0.0,
+    )
+    mean = jnp.full((cfg.horizon, 2), 1.0)
+    u_pi = jnp.full((cfg.horizon, 2), -1.0).at[:, 1].set(-0.2)
+    bounds = jnp.array([3.0, 0.785])
+    n = cfg.num_policy_samples
+    # Weight only the policy group: the new mean is the average of its samples.
+    picks = jnp.arange(cfg.num_samples) < n
+    result = optimise(
+        mean,
+        u_pi,
+        jnp.zeros((0, cfg.horizon, 2)),
+        lambda a: jnp.where(picks, 0.0, -1e9),
+        jax.random.PRNGKey(3),
+        cfg,
+        bounds,
+    )
+    # Mean of n clipped Gaussians around u_pi: within a few standard errors of u_pi.
+    np.testing.assert_allclose(result[:, 0], -1.0, atol=4 * 1.5 / np.sqrt(n) + 0.05)
+    np.testing.assert_allclose(result[:, 1], -0.2, atol=4 * 0.4 / np.sqrt(n) + 0.05)
+
+
+def test_terminal_observation_has_the_training_layout(scene):
+    obs, state = scene
+    still = state.replace(obstacle_vel=jnp.zeros_like(state.obstacle_vel))
+    obs = observe(still, PARAMS)
+    cfg = PlannerConfig(**SMALL)
+    hyp = hypotheses_from_observation(obs, PARAMS)
+    goal = obs[:2] + obs[4:6]
+    terminal = terminal_observations(obs[None, :4], goal, hyp, cfg, PARAMS)[0]
+    assert terminal.shape == obs.shape == (PARAMS.obs_size,)
+    got, want = split_observation(terminal, PARAMS.n_beams), split_observation(obs, PARAMS.n_beams)
+    np.testing.assert_allclose(got["ego"], want["ego"])
+    np.testing.assert_allclose(got["goal_delta"], want["goal_delta"], atol=1e-6)
+    # Re-scanning the hypotheses from the same pose sees every obstacle the beam saw, at most a
+    # little nearer (a neighbour's hypothesis can cross the beam), never farther.
+    seen = want["ranges"] < PARAMS.lidar_range
+    assert np.all(got["ranges"][seen] <= want["ranges"][seen] + 1e-4)
+    assert np.median(np.abs(got["ranges"][seen] - want["ranges"][seen])) < 0.05
+    assert np.mean(got["ranges"][~seen] == PARAMS.lidar_range) > 0.5
+    features = normalize_observation(terminal, MODEL_CFG)
+    reference = normalize_observation(obs, MODEL_CFG)
+    assert features.shape == reference.shape and np.all(np.isfinite(features))
+    np.testing.assert_allclose(features[:8], reference[:8], atol=1e-6)
+
+
+def test_raytold_plan_is_finite_on_nan_observations(scene, model_params):
+    obs, _ = scene
+    cfg = PlannerConfig(method="raytold", alpha=0.1, **SMALL)
+    plan = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))
+    state = init_plan_state(obs, cfg)
+    action, warm = plan(model_params, state, jax.random.PRNGKey(0))
+    assert np.all(np.isfinite(action))
+    bad = warm.replace(obs=obs.at[20].set(jnp.nan))
+    action, after = plan(model_params, bad, jax.random.PRNGKey(1))
+    assert np.all(np.isfinite(action)) and action[1] == 0.0
+    np.testing.assert_array_equal(after.mean, warm.mean)
+
+
+@pytest.mark.parametrize("method", ["policy", "latent"])
+def test_model_only_methods_run_and_vmap(scene, model_params, method):
+    obs, _ = scene
+    cfg = PlannerConfig(method=method, alpha=0.1 if method == "latent" else 0.0, **SMALL)
+    plan = make_plan(cfg, PARAMS, MODEL_CFG)
+    states = init_plan_state(jnp.stack([obs, obs]), cfg)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    actions, new = jax.jit(jax.vmap(plan, in_axes=(None, 0, 0)))(model_params, states, keys)
+    assert actions.shape == (2, 2) and np.all(np.isfinite(actions))
+    assert np.all(np.abs(actions) <= np.array([PARAMS.accel_max, PARAMS.steer_max]) + 1e-6)
+
+
+def test_raytold_needs_a_model_config():
+    with pytest.raises(ValueError, match="model_cfg"):
+        make_plan(PlannerConfig(method="raytold", alpha=0.1))
