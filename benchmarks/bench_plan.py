@@ -409,15 +409,22 @@ def render(cfg, compile_s, t, per_call, singles, why_no_torch, port_error, repea
         return "\n".join(lines)
     ratios = {name: t[name].median / lat for name in torch_names}
     fastest = min(ratios, key=ratios.get)
-    ratio = ratios[fastest]
+    wall_ratio = ratios[fastest]
+    # Per CPU-second too: under load our two threads get more of the machine than
+    # pytorch-mppi's one, which flatters the wall-time ratio; on an idle machine the wall ratio
+    # would be at least the CPU-time ratio (their single thread at 100%, ours on >= 1 core).
+    cpu_ratio = (t[fastest].median * t[fastest].cores_used) / (lat * t["jax_1"].cores_used)
+    ratio = min(wall_ratio, cpu_ratio)
     per_threads = ", ".join(
         f"{r:.1f}x against {n.removeprefix('torch_').removesuffix('t')} thread(s)"
         for n, r in ratios.items()
     )
     lines += [
-        f"Goal ≥ {GOAL_PEER_RATIO:.0f}x faster than pytorch-mppi (1 env, wall time per plan, "
-        "against its faster thread setting): "
-        f"**{'met' if ratio >= GOAL_PEER_RATIO else 'not met'}** ({ratio:.1f}x; {per_threads}).",
+        f"Goal ≥ {GOAL_PEER_RATIO:.0f}x faster than pytorch-mppi (1 env, against its faster "
+        "thread setting, the lower of the wall-time and the CPU-time ratio): "
+        f"**{'met' if ratio >= GOAL_PEER_RATIO else 'not met'}** ({ratio:.1f}x). "
+        f"Wall time per plan: {per_threads}; CPU time per plan (wall x cores busy): "
+        f"{cpu_ratio:.1f}x against the faster.",
         "",
         "### The pytorch-mppi side",
         "",
