@@ -207,8 +207,8 @@ def update(state: AgentState, batch: dict, key: jax.Array) -> tuple[AgentState, 
     metrics = {
         **aux,
         **pi_aux,
-        "model_grad_norm": optax.global_norm(grads),
-        "policy_grad_norm": optax.global_norm(pi_grads),
+        "model_grad_norm": optax.tree.norm(grads),
+        "policy_grad_norm": optax.tree.norm(pi_grads),
     }
     new_state = state.replace(
         params=params,

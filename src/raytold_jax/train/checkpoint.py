@@ -52,11 +52,13 @@ def save_checkpoint(
     key: jax.Array,
 ) -> None:
     """Write the checkpoint of train step ``step`` (asynchronously; ``manager.wait_until_finished``
-    blocks until it is on disk)."""
+    blocks until it is on disk). The arrays are copied to host first: the training loop donates
+    the device buffers to its next step while the write is still going on."""
+    state = jax.device_get(_state_tree(agent, step, env_steps, key))
     manager.save(
         step,
         args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_state_tree(agent, step, env_steps, key)),
+            state=ocp.args.StandardSave(state),
             config=ocp.args.JsonSave(_json(cfg.to_dict())),
         ),
         force=True,

@@ -8,6 +8,7 @@ A train step collects one env step from each of the ``n_envs`` envs with the beh
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from raytold_jax.told.agent import AgentState, init_agent, update
 from raytold_jax.told.networks import denormalize_action, encode, policy_sample
 from raytold_jax.train.buffer import BufferState, ReplayBuffer
 from raytold_jax.train.checkpoint import checkpoint_manager, restore_checkpoint, save_checkpoint
-from raytold_jax.train.config import TrainConfig
+from raytold_jax.train.config import SCHEDULE_FIELDS, TrainConfig
 from raytold_jax.train.envs import ResetPool, init_envs, step_envs
 
 METRICS_FILE = "metrics.jsonl"
@@ -156,6 +157,17 @@ def make_train(cfg: TrainConfig) -> Trainer:
     return Trainer(cfg, buffer)
 
 
+# Jitted once per process and Trainer (static: it is a hashable frozen dataclass), so that a
+# resumed run in the same process reuses the compiled programs.
+_init = jax.jit(Trainer.init, static_argnums=0)
+_step = jax.jit(Trainer.step, static_argnums=0, donate_argnums=1)
+
+
+def _program_config(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with the schedule fields (the compiled step never reads them) set to fixed values."""
+    return dataclasses.replace(cfg, **{name: 1 for name in SCHEDULE_FIELDS})
+
+
 def _summarise(history: list[tuple[dict, bool]], n_envs: int, wall: float) -> dict[str, Any]:
     """Host-side reduction of one logging interval's per-step ``(metrics, learned)``: episode
     outcomes over the episodes that ended in it, losses over the steps that updated."""
@@ -189,24 +201,32 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    trainer = make_train(cfg)
+    trainer = make_train(_program_config(cfg))
     manager = checkpoint_manager(run_dir)
-    carry = jax.jit(trainer.init)(jax.random.key(cfg.seed))
     step = env_steps = 0
     resumed = manager.latest_step() is not None
-    if resumed:
+    if resumed:  # before anything is built, so that a config mismatch fails at once
         agent, step, env_steps, key = restore_checkpoint(manager, cfg)
+    carry = _init(trainer, jax.random.key(cfg.seed))
+    if resumed:
         carry = carry.replace(agent=agent, key=key)
         print(f"resumed from step {step}", flush=True)
 
-    t0 = time.perf_counter()
-    flags = (jnp.bool_(True), jnp.bool_(True))
-    step_fn = jax.jit(trainer.step, donate_argnums=0).lower(carry, *flags).compile()
-    compile_s = time.perf_counter() - t0
+    compile_s = None
+
+    def step_fn(carry: Carry, random_actions: bool, learn: bool) -> tuple[Carry, dict]:
+        nonlocal compile_s
+        start = time.perf_counter()
+        out = _step(trainer, carry, jnp.bool_(random_actions), jnp.bool_(learn))
+        if compile_s is None:  # the first call compiles (or finds the program cached)
+            jax.block_until_ready(out)
+            compile_s = time.perf_counter() - start
+        return out
+
     if resumed:
         # The buffer is not checkpointed: refill it (no updates, not counted as steps) first.
         for _ in range(cfg.seed_steps):
-            carry, _ = step_fn(carry, jnp.bool_(step < cfg.seed_steps), jnp.bool_(False))
+            carry, _ = step_fn(carry, step < cfg.seed_steps, False)
             env_steps += cfg.n_envs
 
     last_good = manager.latest_step()
@@ -217,7 +237,10 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
     with (run_dir / METRICS_FILE).open("a") as log:
         while step < cfg.total_steps:
             seeding = step < cfg.seed_steps
-            carry, metrics = step_fn(carry, jnp.bool_(seeding), jnp.bool_(not seeding))
+            compiling = compile_s is None
+            carry, metrics = step_fn(carry, seeding, not seeding)
+            if compiling:
+                tick = time.perf_counter()  # keep compile time out of the throughput figures
             history.append((metrics, not seeding))
             step += 1
             env_steps += cfg.n_envs

@@ -1,0 +1,152 @@
+"""TOLD networks, normalisation, TD targets and the jitted update (raytold_jax.told)."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from raytold_jax.env import EnvParams, reset, step
+from raytold_jax.told import (
+    TOLDConfig,
+    encode,
+    init_agent,
+    init_params,
+    latent_step,
+    policy_mean,
+    policy_sample,
+    predict_reward,
+    q_value,
+    td_target,
+    update,
+)
+from raytold_jax.told.normalize import feature_dim, normalize_observation
+
+# Tiny networks keep compile and run time low; the shapes of the real ones are tested the same.
+TINY = TOLDConfig(latent_dim=32, hidden_dim=64, encoder_dim=64, num_q=3, activation="silu", lr=3e-3)
+BOUND = np.array([3.0, math.pi / 4])
+
+
+@pytest.fixture(scope="module")
+def env_obs() -> jax.Array:
+    """(8, 186) real observations a few steps into 8 episodes."""
+    params = EnvParams()
+    obs, state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(jax.random.key(1), 8), params)
+    for i in range(5):
+        keys = jax.random.split(jax.random.key(10 + i), 8)
+        obs, state, *_ = jax.vmap(step, in_axes=(0, 0, None, None))(
+            keys, state, jnp.array([3.0, 0.2]), params
+        )
+    return obs
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("latent_dim", 30), ("lr", -1.0), ("gamma", 1.0), ("num_q", 1), ("activation", "relu6")],
+)
+def test_config_rejects_bad_values_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        TOLDConfig(**{field: value})
+
+
+def test_normalised_features_are_order_one_and_ego_frame(env_obs):
+    feats = normalize_observation(env_obs, TINY)
+    assert feats.shape == (8, feature_dim(TINY))
+    assert bool(jnp.all(jnp.isfinite(feats))) and float(jnp.max(jnp.abs(feats))) <= 2.0
+    # Rotating heading and every world-frame vector by the same angle leaves the ego-frame goal
+    # and hit-velocity features unchanged (the ranges are heading-relative already).
+    angle = 0.7
+    c, s = math.cos(angle), math.sin(angle)
+
+    def rotate(v):
+        return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+    o = env_obs
+    vel = rotate(o[:, 66:].reshape(8, 60, 2)).reshape(8, 120)
+    turned = jnp.concatenate(
+        [o[:, :2], o[:, 2:3] + angle, o[:, 3:4], rotate(o[:, 4:6]), o[:, 6:66], vel], -1
+    )
+    f2 = normalize_observation(turned, TINY)
+    np.testing.assert_allclose(f2[:, 5:], feats[:, 5:], atol=1e-5)
+
+
+def test_public_api_shapes_units_and_simnorm(env_obs):
+    params = init_params(jax.random.key(0), TINY)
+    z = encode(params, env_obs, TINY)
+    assert z.shape == (8, TINY.latent_dim)
+    groups = z.reshape(8, -1, TINY.simnorm_dim).sum(-1)
+    np.testing.assert_allclose(groups, 1.0, atol=1e-5)
+    a = policy_mean(params, z, TINY)
+    assert a.shape == (8, 2) and bool(jnp.all(jnp.abs(a) <= BOUND + 1e-6))
+    samples = policy_sample(params, z, jax.random.key(3), TINY)
+    assert samples.shape == (8, 2) and bool(jnp.all(jnp.abs(samples) <= BOUND + 1e-6))
+    z2 = latent_step(params, z, a, TINY)
+    np.testing.assert_allclose(z2.reshape(8, -1, TINY.simnorm_dim).sum(-1), 1.0, atol=1e-5)
+    assert predict_reward(params, z, a, TINY).shape == (8,)
+    assert q_value(params, z, a, TINY).shape == (8,)
+    assert q_value(params, z, a, TINY, key=jax.random.key(4)).shape == (8,)
+
+
+def _randomise_heads(params, key):
+    """Q/target heads start at exactly 0 (zero-initialised output layer); give them weights."""
+
+    def noisy(tree, k):
+        leaves, treedef = jax.tree.flatten(tree)
+        keys = jax.random.split(k, len(leaves))
+        return treedef.unflatten(
+            [x + 0.3 * jax.random.normal(kk, x.shape) for x, kk in zip(leaves, keys, strict=True)]
+        )
+
+    k1, k2 = jax.random.split(key)
+    return {**params, "q": noisy(params["q"], k1), "target_q": noisy(params["target_q"], k2)}
+
+
+def test_td_target_is_not_bootstrapped_across_termination():
+    params = _randomise_heads(init_params(jax.random.key(0), TINY), jax.random.key(1))
+    next_z = encode(params, jax.random.uniform(jax.random.key(2), (16, 186)) * 5.0, TINY)
+    reward = jnp.linspace(-130.0, 300.0, 16)
+    key = jax.random.key(5)
+    ended = td_target(params, next_z, reward, jnp.ones(16), key, TINY)
+    np.testing.assert_array_equal(ended, reward)
+    going = td_target(params, next_z, reward, jnp.zeros(16), key, TINY)
+    assert float(jnp.min(jnp.abs(going - reward))) > 1e-3
+    # Mixed: only the terminated entries drop the bootstrap.
+    mask = (jnp.arange(16) % 2).astype(jnp.float32)
+    mixed = td_target(params, next_z, reward, mask, key, TINY)
+    np.testing.assert_array_equal(mixed, jnp.where(mask > 0, reward, going))
+
+
+def test_update_overfits_a_fixed_small_batch(env_obs):
+    """On one fixed batch whose transitions all terminate (so the TD targets are the fixed
+    rewards), 150 updates cut the reward and value losses by >= 5x and the consistency loss
+    by >= 2x."""
+    h, b = TINY.horizon, 8
+    key = jax.random.key(7)
+    obs = jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)])
+    batch = {
+        "obs": obs,
+        "action": jax.random.uniform(key, (h, b, 2), minval=-1.0, maxval=1.0) * BOUND,
+        "reward": jnp.linspace(-100.0, 300.0, h * b).reshape(h, b),
+        "terminated": jnp.ones((h, b)),
+        "valid": jnp.ones((h, b)),
+    }
+    agent = init_agent(jax.random.key(0), TINY)
+
+    @jax.jit
+    def many(agent, key):
+        def body(a, k):
+            return update(a, batch, k)
+
+        return jax.lax.scan(body, agent, jax.random.split(key, 150))
+
+    agent, metrics = many(agent, jax.random.key(1))
+    first = {k: float(v[0]) for k, v in metrics.items()}
+    last = {k: float(jnp.mean(v[-5:])) for k, v in metrics.items()}
+    assert all(np.all(np.isfinite(v)) for v in metrics.values())
+    assert last["reward_loss"] < first["reward_loss"] / 5, (first, last)
+    assert last["value_loss"] < first["value_loss"] / 5, (first, last)
+    assert last["consistency_loss"] < first["consistency_loss"] / 2, (first, last)
+    assert int(agent.updates) == 150

@@ -1,0 +1,118 @@
+"""Training loop, checkpoints and resume (raytold_jax.train)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from raytold_jax.told import init_agent, load_params, update
+from raytold_jax.train import loop
+from raytold_jax.train.checkpoint import (
+    ConfigMismatchError,
+    checkpoint_manager,
+    restore_checkpoint,
+    save_checkpoint,
+)
+from raytold_jax.train.config import preset
+
+
+def _leaves_equal(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(
+        np.asarray(x).dtype == np.asarray(y).dtype and np.array_equal(x, y)
+        for x, y in zip(la, lb, strict=True)
+    )
+
+
+def test_presets_validate_and_name_bad_fields():
+    paper = preset("paper")
+    assert (paper.n_envs, paper.batch_size, paper.buffer_capacity) == (256, 256, 50_000)
+    assert (paper.told.lr, paper.told.latent_dim, paper.told.gamma) == (1e-4, 128, 0.99)
+    with pytest.raises(ValueError, match="n_envs"):
+        preset("cpu", n_envs=0)
+    with pytest.raises(ValueError, match="ckpt_every"):
+        preset("smoke", ckpt_every=15)
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("gpu")
+
+
+def test_checkpoint_save_restore_is_bit_identical(tmp_path):
+    cfg = preset("smoke")
+    agent = init_agent(jax.random.key(0), cfg.told)
+    h, b = cfg.told.horizon, 4
+    batch = {
+        "obs": jax.random.uniform(jax.random.key(1), (h + 1, b, 186)),
+        "action": jnp.ones((h, b, 2)),
+        "reward": jnp.ones((h, b)),
+        "terminated": jnp.zeros((h, b)),
+        "valid": jnp.ones((h, b)),
+    }
+    agent, _ = jax.jit(update)(agent, batch, jax.random.key(2))  # non-trivial optimiser state
+    key = jax.random.key(42)
+    manager = checkpoint_manager(tmp_path)
+    save_checkpoint(manager, cfg, agent, 7, 28, key)
+    manager.wait_until_finished()
+
+    restored, step, env_steps, restored_key = restore_checkpoint(manager, cfg)
+    assert (step, env_steps) == (7, 28)
+    assert _leaves_equal(restored, agent)
+    assert jax.tree.structure(restored) == jax.tree.structure(agent)
+    np.testing.assert_array_equal(jax.random.key_data(restored_key), jax.random.key_data(key))
+    params, told = load_params(tmp_path)
+    assert told == cfg.told and _leaves_equal(params, agent.params)
+    # Run length may change on resume; anything else is refused, naming the field.
+    restore_checkpoint(manager, dataclasses.replace(cfg, total_steps=999))
+    other = dataclasses.replace(cfg, told=dataclasses.replace(cfg.told, lr=5e-4))
+    with pytest.raises(ConfigMismatchError, match="told.lr"):
+        restore_checkpoint(manager, other)
+    manager.close()
+
+
+def _metrics(run_dir) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / loop.METRICS_FILE).read_text().splitlines()]
+
+
+def test_smoke_trains_end_to_end_then_resumes(tmp_path, capsys):
+    cfg = preset("smoke")  # 60 steps: 10 seed steps, logs every 10, checkpoints every 20
+    loop.train(dataclasses.replace(cfg, total_steps=40), tmp_path, progress=False)
+    rows = _metrics(tmp_path)
+    assert [r["step"] for r in rows] == [10, 20, 30, 40]
+    assert rows[0]["phase"] == "seed" and rows[-1]["phase"] == "train"
+    for key in ("model_loss", "value_loss", "policy_loss", "q_mean", "updates_per_s"):
+        assert np.isfinite(rows[-1][key]), key
+    assert rows[-1]["env_steps"] == 40 * cfg.n_envs and rows[-1]["updates"] == 30
+    assert checkpoint_manager(tmp_path).all_steps() == [20, 40]
+
+    # A second run in the same directory resumes from the last checkpoint and goes on counting.
+    summary = loop.train(cfg, tmp_path, progress=False)
+    assert "resumed from step 40" in capsys.readouterr().out
+    assert [r["step"] for r in _metrics(tmp_path)] == [10, 20, 30, 40, 50, 60]
+    assert summary["step"] == 60 and summary["updates"] == 50
+    assert checkpoint_manager(tmp_path).latest_step() == 60
+
+    # A different configuration is refused before anything is built.
+    other = dataclasses.replace(cfg, batch_size=8)
+    with pytest.raises(ConfigMismatchError, match="batch_size"):
+        loop.train(other, tmp_path, progress=False)
+
+
+def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    real_update = loop.update
+
+    def poisoned(agent, batch, key):
+        agent, metrics = real_update(agent, batch, key)
+        # From the 25th update on (train step 36), the model loss is NaN.
+        bad = jnp.where(agent.updates > 25, jnp.nan, 0.0)
+        return agent, {**metrics, "model_loss": metrics["model_loss"] + bad}
+
+    monkeypatch.setattr(loop, "update", poisoned)
+    cfg = preset("smoke", seed=1)  # another seed: a program traced afresh with the patch
+    with pytest.raises(loop.TrainingDivergedError, match=r"model_loss at step 40.*step 20"):
+        loop.train(cfg, tmp_path, progress=False)
+    assert checkpoint_manager(tmp_path).latest_step() == 20
+    assert [r["step"] for r in _metrics(tmp_path)] == [10, 20, 30]
