@@ -34,24 +34,43 @@ class Method:
     ckpt: str | None
 
 
+# TD-MPC2 plans 3 steps ahead in latent space; 5 steps (0.5 s) is our compromise between that
+# and the physics planners' 3 s, since the learned dynamics compound their error.
+LATENT_HORIZON = 5
+METHOD_CHOICES = ("mppi", "raytold", "policy", "latent")
+
+
 def build_method(
     method: str, alpha: float = 0.1, ckpt: str | None = None, env_params: EnvParams | None = None
 ) -> Method:
-    """``mppi`` (no model) or ``raytold`` with mixture ratio ``alpha`` and the model at ``ckpt``."""
+    """``mppi`` (no model), ``raytold`` with mixture ratio ``alpha``, ``policy`` (the policy prior
+    alone) or ``latent`` (TD-MPC2-style MPPI in latent space), the last three with the model at
+    ``ckpt`` (default: the shipped one)."""
     env_params = env_params or EnvParams()
     if method == "mppi":
         cfg = PlannerConfig()
         return Method("mppi", "MPPI (Baseline)", make_plan(cfg, env_params), None, cfg, None)
-    if method == "raytold":
-        from raytold_jax.told import load_params
+    if method not in METHOD_CHOICES:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHOD_CHOICES}")
+    from raytold_jax.told import load_params
 
-        path = ckpt or DEFAULT_CKPT
-        params, model_cfg = load_params(path)
+    path = ckpt or DEFAULT_CKPT
+    if not Path(path).exists():
+        raise FileNotFoundError(
+            f"no model checkpoint at {path!r}: train one with `make train` or pass CKPT=<run dir>"
+        )
+    params, model_cfg = load_params(path)
+    if method == "raytold":
         cfg = PlannerConfig(method="raytold", alpha=alpha)
-        plan = make_plan(cfg, env_params, model_cfg)
-        label = f"RAY-TOLD (α={alpha:g})"
-        return Method(f"raytold_a{alpha:g}", label, plan, params, cfg, str(path))
-    raise ValueError(f"unknown method {method!r}; choose 'mppi' or 'raytold'")
+        name, label = f"raytold_a{alpha:g}", f"RAY-TOLD (α={alpha:g})"
+    elif method == "policy":
+        cfg = PlannerConfig(method="policy")
+        name, label = "policy", "Policy prior alone"
+    else:
+        cfg = PlannerConfig(method="latent", alpha=alpha, horizon=LATENT_HORIZON)
+        name, label = f"latent_a{alpha:g}", f"Latent-space MPPI (TD-MPC2-style, α={alpha:g})"
+    plan = make_plan(cfg, env_params, model_cfg)
+    return Method(name, label, plan, params, cfg, str(path))
 
 
 def plan_latency(method: Method, obs: np.ndarray, repeats: int = 20) -> float:
@@ -111,7 +130,7 @@ def evaluate(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--method", default="raytold", choices=["mppi", "raytold"])
+    parser.add_argument("--method", default="raytold", choices=METHOD_CHOICES)
     parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
     parser.add_argument("--suite", default="paper", choices=sorted(SUITES))
     parser.add_argument("--seeds", default=None, help="START:STOP instead of the suite's seeds")

@@ -1,0 +1,53 @@
+"""Table II, reproduced: MPPI and RAY-TOLD alpha = 0, 0.1, 0.2, plus the policy prior alone and
+TD-MPC2-style latent planning, on the ``paper`` and ``large`` suites (``make reproduce``).
+
+Results already in ``results/<suite>/`` are kept unless ``--force``; tables are regenerated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from raytold_jax.evaluate.cli import build_method, evaluate
+from raytold_jax.evaluate.suites import parse_seeds
+from raytold_jax.evaluate.table import write_table
+
+ROWS = [
+    ("mppi", 0.0),
+    ("raytold", 0.0),
+    ("raytold", 0.1),
+    ("raytold", 0.2),
+    ("policy", 0.0),
+    ("latent", 0.1),
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--suites", nargs="+", default=["paper", "large"])
+    parser.add_argument("--ckpt", default=None)
+    parser.add_argument("--results", default="results")
+    parser.add_argument("--force", action="store_true", help="re-run rows that already exist")
+    args = parser.parse_args()
+    for suite in args.suites:
+        folder = Path(args.results) / suite
+        seeds = parse_seeds(suite)
+        start = time.perf_counter()
+        for method_name, alpha in ROWS:
+            method = build_method(method_name, alpha, args.ckpt)
+            if (folder / f"{method.name}.json").exists() and not args.force:
+                print(f"{suite}: {method.name} exists, kept")
+                continue
+            result = evaluate(method, seeds, folder)
+            m = result["metrics"]
+            print(f"{suite}: {method.label}: success {100 * m['success']['rate']:.1f}%", flush=True)
+        wall = time.perf_counter() - start
+        (folder / "reproduce_time.json").write_text(json.dumps({"wall_s": wall}))
+        print(write_table(folder).read_text())
+
+
+if __name__ == "__main__":
+    main()
