@@ -40,7 +40,8 @@ def record(methods: list[Method], seeds: list[int], params: EnvParams) -> dict[s
 def draw_panel(
     ax, runs: dict[str, dict], labels: dict[str, str], i: int, params: EnvParams
 ) -> None:
-    """One scenario: obstacle tracks fading with time, each method's path, start, goal, crashes."""
+    """One scenario: obstacle tracks fading with time (grey discs: start), each method's path,
+    start, goal and, for a crash, the crowd at that moment (outlines in the method's colour)."""
     first = next(iter(runs.values()))
     # The crowd is the same for every method (obstacles ignore the ego): draw it from the
     # longest-running record.
@@ -64,6 +65,11 @@ def draw_panel(
         outcome = run["outcome"][i]
         ax.plot(path[:, 0], path[:, 1], color=colour, lw=2, label=f"{labels[name]}: {outcome}")
         if outcome == "collision":
+            # The crowd at the moment of the crash, so the X sits on the obstacle it hit.
+            for c in run["obstacles"][n - 1, i][active]:
+                ax.add_patch(
+                    plt.Circle(c, params.obstacle_radius, fill=False, color=colour, lw=0.6)
+                )
             ax.plot(*path[-1], marker="X", color="red", ms=12, mec="k")
     ax.set_xlim(params.x_min, params.x_max)
     ax.set_ylim(params.y_min, params.y_max)
