@@ -34,13 +34,18 @@ BOUND = np.array([3.0, math.pi / 4])
 def env_obs() -> jax.Array:
     """(8, 186) real observations a few steps into 8 episodes."""
     params = EnvParams()
-    obs, state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(jax.random.key(1), 8), params)
-    for i in range(5):
-        keys = jax.random.split(jax.random.key(10 + i), 8)
-        obs, state, *_ = jax.vmap(step, in_axes=(0, 0, None, None))(
-            keys, state, jnp.array([3.0, 0.2]), params
-        )
-    return obs
+
+    @jax.jit
+    def rollout(key):
+        obs, state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(key, 8), params)
+        for i in range(5):
+            keys = jax.random.split(jax.random.fold_in(key, i), 8)
+            obs, state, *_ = jax.vmap(step, in_axes=(0, 0, None, None))(
+                keys, state, jnp.array([3.0, 0.2]), params
+            )
+        return obs
+
+    return rollout(jax.random.key(1))
 
 
 @pytest.mark.parametrize(
@@ -75,19 +80,30 @@ def test_normalised_features_are_order_one_and_ego_frame(env_obs):
 
 def test_public_api_shapes_units_and_simnorm(env_obs):
     params = init_params(jax.random.key(0), TINY)
-    z = encode(params, env_obs, TINY)
+
+    @jax.jit
+    def api(params, obs):
+        z = encode(params, obs, TINY)
+        a = policy_mean(params, z, TINY)
+        return {
+            "z": z,
+            "a": a,
+            "samples": policy_sample(params, z, jax.random.key(3), TINY),
+            "z2": latent_step(params, z, a, TINY),
+            "r": predict_reward(params, z, a, TINY),
+            "q": q_value(params, z, a, TINY),
+            "q2": q_value(params, z, a, TINY, key=jax.random.key(4)),
+        }
+
+    out = api(params, env_obs)
+    z, a, samples, z2 = out["z"], out["a"], out["samples"], out["z2"]
     assert z.shape == (8, TINY.latent_dim)
     groups = z.reshape(8, -1, TINY.simnorm_dim).sum(-1)
     np.testing.assert_allclose(groups, 1.0, atol=1e-5)
-    a = policy_mean(params, z, TINY)
     assert a.shape == (8, 2) and bool(jnp.all(jnp.abs(a) <= BOUND + 1e-6))
-    samples = policy_sample(params, z, jax.random.key(3), TINY)
     assert samples.shape == (8, 2) and bool(jnp.all(jnp.abs(samples) <= BOUND + 1e-6))
-    z2 = latent_step(params, z, a, TINY)
     np.testing.assert_allclose(z2.reshape(8, -1, TINY.simnorm_dim).sum(-1), 1.0, atol=1e-5)
-    assert predict_reward(params, z, a, TINY).shape == (8,)
-    assert q_value(params, z, a, TINY).shape == (8,)
-    assert q_value(params, z, a, TINY, key=jax.random.key(4)).shape == (8,)
+    assert out["r"].shape == out["q"].shape == out["q2"].shape == (8,)
 
 
 def _randomise_heads(params, key):
@@ -105,17 +121,20 @@ def _randomise_heads(params, key):
 
 
 def test_td_target_is_not_bootstrapped_across_termination():
-    params = _randomise_heads(init_params(jax.random.key(0), TINY), jax.random.key(1))
-    next_z = encode(params, jax.random.uniform(jax.random.key(2), (16, 186)) * 5.0, TINY)
+    params = jax.jit(_randomise_heads)(init_params(jax.random.key(0), TINY), jax.random.key(1))
+    next_z = jax.jit(encode, static_argnums=2)(
+        params, jax.random.uniform(jax.random.key(2), (16, 186)) * 5.0, TINY
+    )
     reward = jnp.linspace(-130.0, 300.0, 16)
     key = jax.random.key(5)
-    ended = td_target(params, next_z, reward, jnp.ones(16), key, TINY)
+    target = jax.jit(td_target, static_argnums=5)
+    ended = target(params, next_z, reward, jnp.ones(16), key, TINY)
     np.testing.assert_array_equal(ended, reward)
-    going = td_target(params, next_z, reward, jnp.zeros(16), key, TINY)
+    going = target(params, next_z, reward, jnp.zeros(16), key, TINY)
     assert float(jnp.min(jnp.abs(going - reward))) > 1e-3
     # Mixed: only the terminated entries drop the bootstrap.
     mask = (jnp.arange(16) % 2).astype(jnp.float32)
-    mixed = td_target(params, next_z, reward, mask, key, TINY)
+    mixed = target(params, next_z, reward, mask, key, TINY)
     np.testing.assert_array_equal(mixed, jnp.where(mask > 0, reward, going))
 
 

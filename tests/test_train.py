@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from raytold_jax.told import init_agent, load_params, update
+from raytold_jax.env import reset
+from raytold_jax.planner import PlannerConfig, init_plan_state
+from raytold_jax.told import init_agent, init_params, load_params
 from raytold_jax.train import loop
 from raytold_jax.train.checkpoint import (
     ConfigMismatchError,
@@ -18,7 +20,7 @@ from raytold_jax.train.checkpoint import (
     restore_checkpoint,
     save_checkpoint,
 )
-from raytold_jax.train.config import preset
+from raytold_jax.train.config import TrainConfig, preset
 
 
 def _leaves_equal(a, b) -> bool:
@@ -41,18 +43,23 @@ def test_presets_validate_and_name_bad_fields():
         preset("gpu")
 
 
+def _perturbed(tree):
+    """Random values in every leaf (Adam moments and counters included), not just zeros."""
+    leaves, treedef = jax.tree.flatten(tree)
+    keys = jax.random.split(jax.random.key(1), len(leaves))
+    return treedef.unflatten(
+        [
+            x + jax.random.normal(k, x.shape, x.dtype)
+            if jnp.issubdtype(x.dtype, jnp.floating)
+            else x + 3
+            for x, k in zip(leaves, keys, strict=True)
+        ]
+    )
+
+
 def test_checkpoint_save_restore_is_bit_identical(tmp_path):
     cfg = preset("smoke")
-    agent = init_agent(jax.random.key(0), cfg.told)
-    h, b = cfg.told.horizon, 4
-    batch = {
-        "obs": jax.random.uniform(jax.random.key(1), (h + 1, b, 186)),
-        "action": jnp.ones((h, b, 2)),
-        "reward": jnp.ones((h, b)),
-        "terminated": jnp.zeros((h, b)),
-        "valid": jnp.ones((h, b)),
-    }
-    agent, _ = jax.jit(update)(agent, batch, jax.random.key(2))  # non-trivial optimiser state
+    agent = jax.jit(_perturbed)(init_agent(jax.random.key(0), cfg.told))
     key = jax.random.key(42)
     manager = checkpoint_manager(tmp_path)
     save_checkpoint(manager, cfg, agent, 7, 28, key)
@@ -102,17 +109,36 @@ def test_smoke_trains_end_to_end_then_resumes(tmp_path, capsys):
 
 
 def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
-    real_update = loop.update
+    real_step = loop._step
 
-    def poisoned(agent, batch, key):
-        agent, metrics = real_update(agent, batch, key)
-        # From the 25th update on (train step 36), the model loss is NaN.
-        bad = jnp.where(agent.updates > 25, jnp.nan, 0.0)
-        return agent, {**metrics, "model_loss": metrics["model_loss"] + bad}
+    def poisoned(trainer, carry, random_actions, learn):
+        carry, metrics = real_step(trainer, carry, random_actions, learn)
+        # From the 26th update on (train step 36), the step reports a NaN model loss.
+        if int(carry.agent.updates) > 25:
+            metrics = {**metrics, "model_loss": jnp.float32(jnp.nan)}
+        return carry, metrics
 
-    monkeypatch.setattr(loop, "update", poisoned)
-    cfg = preset("smoke", seed=1)  # another seed: a program traced afresh with the patch
+    # Patched around the compiled step (the program the other tests built is reused).
+    monkeypatch.setattr(loop, "_step", poisoned)
     with pytest.raises(loop.TrainingDivergedError, match=r"model_loss at step 40.*step 20"):
-        loop.train(cfg, tmp_path, progress=False)
+        loop.train(preset("smoke"), tmp_path, progress=False)
     assert checkpoint_manager(tmp_path).latest_step() == 20
     assert [r["step"] for r in _metrics(tmp_path)] == [10, 20, 30]
+
+
+def test_planner_behaviour_acts_with_the_model():
+    """behaviour="planner": the hybrid planner (a tiny one) acts with the model being trained.
+    (Only the behaviour is compiled here; the train step calls the same function.)"""
+    tiny = PlannerConfig(method="raytold", alpha=0.25, num_samples=16, horizon=4, iterations=1)
+    cfg = preset("smoke", behaviour="planner", planner=tiny)
+    trainer = loop.make_train(cfg)
+    obs, _ = jax.jit(jax.vmap(reset, in_axes=(0, None)))(
+        jax.random.split(jax.random.key(0), 4), cfg.env
+    )
+    params = init_params(jax.random.key(1), cfg.told)
+    plan_state = init_plan_state(obs, tiny)
+    action, plan_state = jax.jit(trainer.behaviour)(params, obs, plan_state, jax.random.key(2))
+    assert action.shape == (4, 2) and plan_state.mean.shape == (4, 4, 2)
+    assert bool(jnp.all(jnp.isfinite(action))) and float(jnp.max(jnp.abs(action[:, 0]))) <= 3.0
+    # The config round-trips through a checkpoint's JSON.
+    assert TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg

@@ -15,6 +15,8 @@ Batch layout (time-major, H = cfg.horizon, B = batch size), as ``train.buffer`` 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import optax
@@ -65,8 +67,9 @@ def make_optimizers(cfg: TOLDConfig) -> tuple[optax.GradientTransformation, ...]
     return model, policy
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def init_agent(key: jax.Array, cfg: TOLDConfig) -> AgentState:
-    """Fresh parameters, optimiser states and a unit Q scale."""
+    """Fresh parameters, optimiser states and a unit Q scale (jitted, like ``init_params``)."""
     params = init_params(key, cfg)
     model_tx, policy_tx = make_optimizers(cfg)
     return AgentState(

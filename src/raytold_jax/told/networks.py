@@ -15,6 +15,7 @@ ends in ``_n`` take normalised actions and are what the training losses use.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import flax.linen as nn
@@ -69,8 +70,10 @@ def _modules(cfg: TOLDConfig) -> dict[str, nn.Module]:
     }
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def init_params(key: jax.Array, cfg: TOLDConfig) -> Params:
-    """Fresh parameters; ``target_q`` starts equal to ``q``."""
+    """Fresh parameters; ``target_q`` starts equal to ``q``. Jitted: eager Flax init dispatches
+    hundreds of small ops, which takes seconds on a busy CPU."""
     mods = _modules(cfg)
     k_enc, k_dyn, k_rew, k_pi, k_q = jax.random.split(key, 5)
     za = jnp.zeros((1, cfg.latent_dim + cfg.action_dim))

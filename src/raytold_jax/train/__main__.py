@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from raytold_jax.train.checkpoint import ConfigMismatchError
-from raytold_jax.train.config import PRESETS, preset
+from raytold_jax.train.config import BEHAVIOURS, PRESETS, preset
 from raytold_jax.train.loop import TrainingDivergedError, train
 
 
@@ -18,13 +18,19 @@ def main(argv: list[str] | None = None) -> int:
         "--total-steps", type=int, default=None, help="override the preset's run length"
     )
     parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument(
+        "--behaviour",
+        default="policy",
+        choices=BEHAVIOURS,
+        help="who acts while collecting: the policy prior with noise, or the hybrid planner",
+    )
     args = parser.parse_args(argv)
     overrides = {}
     if args.total_steps is not None:
         overrides["total_steps"] = args.total_steps
     if args.seed is not None:
         overrides["seed"] = args.seed
-    cfg = preset(args.preset, **overrides)
+    cfg = preset(args.preset, behaviour=args.behaviour, **overrides)
     run_dir = args.run_dir or f"runs/{args.preset}"
     print(
         f"preset {args.preset}: {cfg.total_steps} steps x {cfg.n_envs} envs "

@@ -95,16 +95,11 @@ def check_config(stored: dict, cfg: TrainConfig) -> None:
         )
 
 
-def restore_checkpoint(
-    manager: ocp.CheckpointManager, cfg: TrainConfig, step: int | None = None
+def _restore_state(
+    manager: ocp.CheckpointManager, step: int, told: TOLDConfig
 ) -> tuple[AgentState, int, int, jax.Array]:
-    """Restore (agent, step, env_steps, key) from ``step`` (default: the latest), after checking
-    that it was written under ``cfg``."""
-    step = manager.latest_step() if step is None else step
-    stored = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
-    check_config(stored["config"], cfg)
     template = jax.eval_shape(
-        lambda: _state_tree(init_agent(jax.random.key(0), cfg.told), 0, 0, jax.random.key(0))
+        lambda: _state_tree(init_agent(jax.random.key(0), told), 0, 0, jax.random.key(0))
     )
     restored = manager.restore(
         step, args=ocp.args.Composite(state=ocp.args.StandardRestore(template))
@@ -113,9 +108,21 @@ def restore_checkpoint(
     return restored["agent"], int(restored["step"]), int(restored["env_steps"]), key
 
 
+def restore_checkpoint(
+    manager: ocp.CheckpointManager, cfg: TrainConfig, step: int | None = None
+) -> tuple[AgentState, int, int, jax.Array]:
+    """Restore (agent, step, env_steps, key) from ``step`` (default: the latest), after checking
+    that it was written under ``cfg``."""
+    step = manager.latest_step() if step is None else step
+    stored = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
+    check_config(stored["config"], cfg)
+    return _restore_state(manager, step, cfg.told)
+
+
 def load_params(path: str | Path) -> tuple[dict, TOLDConfig]:
     """Model parameters and their ``TOLDConfig`` from a run directory (latest checkpoint), its
-    ``checkpoints`` folder, or one step's folder (``RUN_DIR/checkpoints/<step>``)."""
+    ``checkpoints`` folder, or one step's folder (``RUN_DIR/checkpoints/<step>``). Only the
+    model part of the stored config is read, so runs of any behaviour load alike."""
     path = Path(path).absolute()
     step = None
     if path.name.isdigit() and path.parent.name == CHECKPOINT_DIR:
@@ -129,7 +136,7 @@ def load_params(path: str | Path) -> tuple[dict, TOLDConfig]:
     if step is None:
         raise FileNotFoundError(f"no checkpoint in {path / CHECKPOINT_DIR}")
     stored = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
-    cfg = TrainConfig.from_dict(stored["config"])
-    agent, _, _, _ = restore_checkpoint(manager, cfg, step)
+    told = TOLDConfig.from_dict(stored["config"]["told"])
+    agent, _, _, _ = _restore_state(manager, step, told)
     manager.close()
-    return agent.params, cfg.told
+    return agent.params, told

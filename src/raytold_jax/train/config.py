@@ -7,9 +7,10 @@ import math
 from dataclasses import dataclass, field
 
 from raytold_jax.env import EnvParams
+from raytold_jax.planner.config import PlannerConfig, paper_config
 from raytold_jax.told.config import TOLDConfig
 
-BEHAVIOURS = ("policy",)
+BEHAVIOURS = ("policy", "planner")
 # Fields that only say how long to run and how often to report; a resumed run may change them.
 SCHEDULE_FIELDS = ("total_steps", "log_every", "ckpt_every")
 
@@ -28,11 +29,14 @@ class TrainConfig:
     total_steps: int = 20_000  # seed steps included
     seed_steps: int = 40
     updates_per_step: int = 1
-    # Behaviour: a sample of the policy prior plus Gaussian noise of this std (normalised action
-    # units, i.e. a fraction of [3 m/s^2, pi/4 rad]), so exploration survives a policy whose
-    # std has shrunk.
+    # Behaviour "policy": a sample of the policy prior plus Gaussian noise of this std
+    # (normalised action units, i.e. a fraction of [3 m/s^2, pi/4 rad]), so exploration
+    # survives a policy whose std has shrunk. "planner": the hybrid planner
+    # (raytold_jax.planner with the model being trained) acts, with the settings ``planner``;
+    # it costs K rollouts of H steps per env step.
     behaviour: str = "policy"
     explore_std: float = 0.1
+    planner: PlannerConfig | None = None
     # Fresh episodes generated per step for the reset pool (``train.envs``): a reset costs ~80
     # env steps, so finished episodes draw from a pool refilled at this rate instead.
     resets_per_step: int = 16
@@ -61,6 +65,10 @@ class TrainConfig:
         if self.behaviour not in BEHAVIOURS:
             raise ValueError(
                 f"TrainConfig.behaviour must be one of {BEHAVIOURS}, got {self.behaviour!r}"
+            )
+        if (self.behaviour == "planner") != (self.planner is not None):
+            raise ValueError(
+                "TrainConfig.planner must be given exactly when behaviour is 'planner'"
             )
         if not (math.isfinite(self.explore_std) and self.explore_std >= 0):
             raise ValueError(f"TrainConfig.explore_std must be >= 0, got {self.explore_std!r}")
@@ -114,7 +122,12 @@ class TrainConfig:
         data = dict(data)
         told = TOLDConfig.from_dict(data.pop("told"))
         env = EnvParams(**data.pop("env"))
-        return cls(told=told, env=env, **data)
+        planner = data.pop("planner")
+        if planner is not None:
+            planner = PlannerConfig(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in planner.items()}
+            )
+        return cls(told=told, env=env, planner=planner, **data)
 
 
 def _flat(value: object) -> tuple[float, ...]:
@@ -135,7 +148,7 @@ def _cpu() -> TrainConfig:
         n_envs=16,
         batch_size=128,
         buffer_capacity=50_000,
-        total_steps=20_000,
+        total_steps=30_000,
         seed_steps=100,
         resets_per_step=1,
         log_every=100,
@@ -162,10 +175,16 @@ def _smoke() -> TrainConfig:
 
 
 PRESETS = {"paper": _paper, "cpu": _cpu, "smoke": _smoke}
+# The planner that ``behaviour="planner"`` uses unless told otherwise: RAY-TOLD at the paper's
+# best mixture ratio (Table II).
+DEFAULT_PLANNER_ALPHA = 0.1
 
 
-def preset(name: str, **overrides: object) -> TrainConfig:
-    """The named preset with top-level fields replaced by ``overrides``."""
+def preset(name: str, behaviour: str = "policy", **overrides: object) -> TrainConfig:
+    """The named preset with top-level fields replaced by ``overrides``; ``behaviour="planner"``
+    also sets ``planner`` to RAY-TOLD with alpha = 0.1 unless ``overrides`` gives one."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
-    return dataclasses.replace(PRESETS[name](), **overrides)
+    if behaviour == "planner":
+        overrides.setdefault("planner", paper_config(DEFAULT_PLANNER_ALPHA))
+    return dataclasses.replace(PRESETS[name](), behaviour=behaviour, **overrides)

@@ -22,6 +22,7 @@ from flax import struct
 from tqdm import tqdm
 
 from raytold_jax.env import EnvState
+from raytold_jax.planner import PlanState, init_plan_state, make_plan, observe
 from raytold_jax.told.agent import AgentState, init_agent, update
 from raytold_jax.told.networks import denormalize_action, encode, policy_sample
 from raytold_jax.train.buffer import BufferState, ReplayBuffer
@@ -49,6 +50,7 @@ class Carry:
     key: jax.Array
     episode_return: jax.Array  # (n_envs,) undiscounted return so far
     episode_length: jax.Array  # (n_envs,) int32
+    plan_state: PlanState | None  # batched warm starts, for behaviour "planner" only
 
 
 @dataclass(frozen=True)
@@ -75,27 +77,36 @@ class Trainer:
             key=k_run,
             episode_return=jnp.zeros(cfg.n_envs),
             episode_length=jnp.zeros(cfg.n_envs, jnp.int32),
+            plan_state=init_plan_state(obs, cfg.planner) if cfg.behaviour == "planner" else None,
         )
 
-    def behaviour(self, params: dict, obs: jax.Array, key: jax.Array) -> jax.Array:
-        """Policy-prior sample plus ``explore_std`` Gaussian noise, clipped: (n, 2) env units."""
-        told = self.cfg.told
+    def behaviour(
+        self, params: dict, obs: jax.Array, plan_state: PlanState | None, key: jax.Array
+    ) -> tuple[jax.Array, PlanState | None]:
+        """The behaviour's actions (n, 2) in env units for observations (n, 186).
+
+        "policy": a policy-prior sample plus ``explore_std`` Gaussian noise, clipped.
+        "planner": the hybrid planner with the current model, warm-started from ``plan_state``.
+        """
+        cfg = self.cfg
+        told = cfg.told
+        if cfg.behaviour == "planner":
+            plan = make_plan(cfg.planner, cfg.env, told)
+            keys = jax.random.split(key, obs.shape[0])
+            return jax.vmap(plan, in_axes=(None, 0, 0))(params, observe(plan_state, obs), keys)
         k_pi, k_noise = jax.random.split(key)
         action = policy_sample(params, encode(params, obs, told), k_pi, told)
-        noise = denormalize_action(
-            self.cfg.explore_std * jax.random.normal(k_noise, action.shape), told
-        )
+        noise = denormalize_action(cfg.explore_std * jax.random.normal(k_noise, action.shape), told)
         bound = jnp.asarray(told.action_scale)
-        return jnp.clip(action + noise, -bound, bound)
+        return jnp.clip(action + noise, -bound, bound), None
 
     def step(self, carry: Carry, random_actions: jax.Array, learn: jax.Array) -> tuple[Carry, dict]:
         cfg = self.cfg
         key, k_act, k_env, k_updates = jax.random.split(carry.key, 4)
         bound = jnp.asarray(cfg.told.action_scale)
         uniform = jax.random.uniform(k_act, (cfg.n_envs, 2), minval=-bound, maxval=bound)
-        action = jnp.where(
-            random_actions, uniform, self.behaviour(carry.agent.params, carry.obs, k_act)
-        )
+        acted, plan_state = self.behaviour(carry.agent.params, carry.obs, carry.plan_state, k_act)
+        action = jnp.where(random_actions, uniform, acted)
         obs, env_state, reward, done, info, pool = step_envs(
             k_env, carry.env_state, action, carry.pool, cfg.env, cfg.resets_per_step
         )
@@ -147,6 +158,10 @@ class Trainer:
             key=key,
             episode_return=jnp.where(done, 0.0, episode_return),
             episode_length=jnp.where(done, 0, episode_length),
+            # A new episode starts the planner from a zero warm start.
+            plan_state=None
+            if plan_state is None
+            else plan_state.replace(mean=jnp.where(done[:, None, None], 0.0, plan_state.mean)),
         )
         return carry, metrics
 
