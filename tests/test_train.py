@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from raytold_jax.env import reset
+from raytold_jax.env import EnvParams, reset
 from raytold_jax.planner import PlannerConfig, init_plan_state
 from raytold_jax.told import init_agent, init_params, load_params
 from raytold_jax.train import loop
@@ -21,6 +21,7 @@ from raytold_jax.train.checkpoint import (
     save_checkpoint,
 )
 from raytold_jax.train.config import TrainConfig, preset
+from raytold_jax.train.envs import init_envs, step_envs
 
 
 def _leaves_equal(a, b) -> bool:
@@ -142,3 +143,34 @@ def test_planner_behaviour_acts_with_the_model():
     assert bool(jnp.all(jnp.isfinite(action))) and float(jnp.max(jnp.abs(action[:, 0]))) <= 3.0
     # The config round-trips through a checkpoint's JSON.
     assert TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+def test_reset_pool_autoresets_like_step_autoreset():
+    params = EnvParams(max_steps=3)  # every episode times out at its 3rd step
+    n, refills = 4, 2
+
+    @jax.jit
+    def run(key):
+        obs0, state, pool = init_envs(key, n, n, params)
+
+        def one(carry, k):
+            state, pool = carry
+            obs, state, _, done, info, pool = step_envs(
+                k, state, jnp.zeros((n, 2)), pool, params, refills
+            )
+            return (state, pool), (obs, done, info["terminal_obs"], state.step_count)
+
+        (_, pool), out = jax.lax.scan(one, (state, pool), jax.random.split(key, 3))
+        return obs0, pool, out
+
+    obs0, pool, (obs_t, done_t, terminal_t, count_t) = run(jax.random.key(0))
+    obs, done, terminal, count = obs_t[-1], done_t[-1], terminal_t[-1], count_t[-1]
+    taken, filled = pool.taken, pool.filled
+    assert bool(jnp.all(done)) and not bool(jnp.any(done_t[:2]))
+    # Each env starts a fresh pooled episode: step 0, the ego back at the start, and a new crowd.
+    assert bool(jnp.all(count == 0)) and bool(jnp.all(obs[:, :4] == obs0[:, :4]))
+    assert not bool(jnp.any(jnp.all(obs[:, 6:66] == terminal[:, 6:66], axis=-1)))
+    assert not bool(jnp.any(jnp.all(obs[:, 6:66] == obs0[:, 6:66], axis=-1)))
+    # terminal_obs is where the episode got to: 3 steps from the start at zero throttle.
+    assert bool(jnp.all(terminal[:, 0] == obs0[:, 0]))
+    assert (int(taken), int(filled)) == (4, 2)  # two slots refilled per step

@@ -66,6 +66,11 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.behaviour must be one of {BEHAVIOURS}, got {self.behaviour!r}"
             )
+        if self.resets_per_step > self.n_envs:
+            raise ValueError(
+                f"TrainConfig.resets_per_step ({self.resets_per_step}) must be <= n_envs "
+                f"({self.n_envs}), the size of the reset pool"
+            )
         if (self.behaviour == "planner") != (self.planner is not None):
             raise ValueError(
                 "TrainConfig.planner must be given exactly when behaviour is 'planner'"

@@ -246,7 +246,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
 
     last_good = manager.latest_step()
     summary: dict[str, Any] = {}
-    history: list[dict] = []
+    history: list[tuple[dict, bool]] = []
     bar = tqdm(total=cfg.total_steps, initial=step, disable=not progress, unit="step")
     tick = time.perf_counter()
     with (run_dir / METRICS_FILE).open("a") as log:
