@@ -128,3 +128,15 @@ def test_scenarios_are_paired_across_planners():
     for run in runs:
         assert set(run["outcome"]) <= {"success", "collision", "out_of_bounds", "timeout"}
         assert np.all(run["steps"] <= 20)
+
+
+def test_compacting_finished_episodes_changes_nothing():
+    """Gathering the stragglers into a smaller batch gives the same episodes as the full batch."""
+    params = EnvParams(max_steps=60)
+    plan = make_plan(PlannerConfig(num_samples=16, horizon=5, iterations=1), params)
+    seeds = list(range(40))
+    compacted = run_episodes(plan, None, seeds, params, horizon=5, progress=False)
+    full = run_episodes(plan, None, seeds, params, horizon=5, progress=False, record=True)
+    assert len(set(compacted["steps"].tolist())) > 4  # episodes end at many different times
+    for key in ("outcome", "steps", "min_clearance", "mean_clearance", "path_length"):
+        np.testing.assert_array_equal(compacted[key], full[key])

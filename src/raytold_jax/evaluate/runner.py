@@ -121,6 +121,14 @@ def run_episodes(
     start_obstacles = np.asarray(env_state.obstacle_pos)
     active = np.asarray(env_state.active)
     run_chunk = make_episode_chunk(plan, env_params, chunk, record)
+    # Batch position -> episode index. Once three quarters of a batch have finished, the live
+    # episodes are gathered into a smaller batch (a power of two, padded with copies of a live
+    # one) so that stragglers do not keep every finished episode computing; each new size
+    # compiles once. Recording keeps the full batch so that traces stay aligned.
+    index = np.arange(n)
+    final_flags = np.zeros((n, len(OUTCOMES)), bool)
+    final_stats = {key: np.zeros(n, np.asarray(value).dtype) for key, value in carry[4].items()}
+    recorded = np.zeros(n, bool)
     traces = []
     start = time.perf_counter()
     t = 0
@@ -129,16 +137,29 @@ def run_episodes(
             carry, trace = run_chunk(model_params, carry, keys, jnp.int32(t))
             t += chunk
             done = np.asarray(carry[2])
-            bar.n = int(done.sum())
-            bar.set_postfix(step=t, success=int(np.asarray(carry[3])[:, 0].sum()))
+            fresh = done & ~recorded[index]
+            if fresh.any():
+                ids = index[fresh]
+                final_flags[ids] = np.asarray(carry[3])[fresh]
+                for key, value in carry[4].items():
+                    final_stats[key][ids] = np.asarray(value)[fresh]
+                recorded[ids] = True
+            bar.n = int(recorded.sum())
+            bar.set_postfix(step=t, success=int(final_flags[:, 0].sum()))
             bar.refresh()
             if record:
                 traces.append(jax.tree.map(np.asarray, trace))
-            if done.all():
+            if recorded.all():
                 break
+            live = np.flatnonzero(~done)
+            if not record and len(done) > 8 and len(live) <= len(done) // 4:
+                size = max(8, 1 << int(np.ceil(np.log2(len(live)))))
+                positions = np.concatenate([live, np.full(size - len(live), live[0])])
+                carry, keys = jax.tree.map(lambda x, p=positions: x[p], (carry, keys))
+                index = index[positions]
     wall = time.perf_counter() - start
-    outcome_flags = np.asarray(carry[3])
-    stats = jax.tree.map(np.asarray, carry[4])
+    outcome_flags = final_flags
+    stats = final_stats
     if not (outcome_flags.sum(axis=1) == 1).all():
         raise RuntimeError("run_episodes: an episode ended without exactly one outcome")
     result = {
