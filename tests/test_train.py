@@ -45,22 +45,22 @@ def test_presets_validate_and_name_bad_fields():
 
 
 def _perturbed(tree):
-    """Random values in every leaf (Adam moments and counters included), not just zeros."""
-    leaves, treedef = jax.tree.flatten(tree)
-    keys = jax.random.split(jax.random.key(1), len(leaves))
-    return treedef.unflatten(
-        [
-            x + jax.random.normal(k, x.shape, x.dtype)
-            if jnp.issubdtype(x.dtype, jnp.floating)
-            else x + 3
-            for x, k in zip(leaves, keys, strict=True)
-        ]
-    )
+    """Random values in every leaf (Adam moments and counters included), not just zeros; drawn
+    with NumPy on the host, which compiles nothing."""
+    rng = np.random.default_rng(1)
+
+    def noisy(x):
+        x = np.asarray(x)
+        if np.issubdtype(x.dtype, np.floating):
+            return jnp.asarray(x + rng.normal(size=x.shape).astype(x.dtype))
+        return jnp.asarray(x + 3)
+
+    return jax.tree.map(noisy, tree)
 
 
 def test_checkpoint_save_restore_is_bit_identical(tmp_path):
     cfg = preset("smoke")
-    agent = jax.jit(_perturbed)(init_agent(jax.random.key(0), cfg.told))
+    agent = _perturbed(init_agent(jax.random.key(0), cfg.told))
     key = jax.random.key(42)
     manager = checkpoint_manager(tmp_path)
     save_checkpoint(manager, cfg, agent, 7, 28, key)

@@ -68,6 +68,11 @@ class Trainer:
         cfg = self.cfg
         k_agent, k_env, k_run = jax.random.split(key, 3)
         obs, env_state, pool = init_envs(k_env, cfg.n_envs, cfg.n_envs, cfg.env)
+        # env.reset returns some weak-typed arrays where env.step returns strong ones; strong
+        # types from the start keep the step from compiling a second time for its own output.
+        obs, env_state, pool = jax.tree.map(
+            lambda x: jnp.asarray(x, x.dtype), (obs, env_state, pool)
+        )
         return Carry(
             agent=init_agent(k_agent, cfg.told),
             buffer=self.buffer.init(),
