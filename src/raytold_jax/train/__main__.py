@@ -42,7 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     except (TrainingDivergedError, ConfigMismatchError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    print(f"done: step {summary.get('step')}, success rate {summary.get('success_rate')}")
+    rate = summary.get("success_rate")
+    rate = "-" if rate is None else f"{rate:.2f}"
+    print(f"done: step {summary['step']}, training success rate of the last interval {rate}")
     return 0
 
 

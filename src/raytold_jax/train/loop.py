@@ -227,6 +227,10 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
     resumed = manager.latest_step() is not None
     if resumed:  # before anything is built, so that a config mismatch fails at once
         agent, step, env_steps, key = restore_checkpoint(manager, cfg)
+        if step >= cfg.total_steps:
+            print(f"resumed from step {step}: already at total_steps ({cfg.total_steps})")
+            manager.close()
+            return {"step": step, "env_steps": env_steps, "updates": int(agent.updates)}
     carry = _init(trainer, jax.random.key(cfg.seed))
     if resumed:
         carry = carry.replace(agent=agent, key=key)
