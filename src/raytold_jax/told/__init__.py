@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> object:
     # Imported lazily: the checkpoint code lives with training and imports this package.
     if name == "load_params":
         from raytold_jax.train.checkpoint import load_params
