@@ -12,7 +12,8 @@ SUITE ?= paper
 SEEDS ?=
 CKPT ?=
 
-.PHONY: setup test lint format train eval reproduce table bench bench-env bench-plan bench-train clean
+.PHONY: setup test lint format train eval reproduce table bench bench-env bench-plan bench-train \
+	bench-raytold clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -43,7 +44,7 @@ eval: $(STAMP)
 reproduce table: $(STAMP)
 	$(PY) experiments/reproduce.py
 
-bench: bench-env bench-plan bench-train
+bench: bench-env bench-plan bench-train bench-raytold
 
 bench-env: $(STAMP)
 	$(PY) benchmarks/bench_env.py
@@ -53,6 +54,9 @@ bench-plan: $(STAMP)
 
 bench-train: $(STAMP)
 	$(PY) benchmarks/bench_train.py
+
+bench-raytold: $(STAMP)
+	$(PY) benchmarks/bench_raytold.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

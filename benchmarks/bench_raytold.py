@@ -1,0 +1,110 @@
+"""RAY-TOLD planning cost beside the MPPI baseline (``make bench-raytold``, part of ``make bench``).
+
+At the paper's settings (K = 256, H = 30, M = 3) with the shipped model: single-environment
+latency of RAY-TOLD (alpha = 0.1) and MPPI timed interleaved in one process (their ratio is the
+figure to trust on a shared machine), throughput for 100 environments, compile times, and the
+wall time of ``make reproduce`` when a run of it recorded one.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import jax
+
+from raytold_jax.env import EnvParams, reset
+from raytold_jax.evaluate.cli import DEFAULT_CKPT
+from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
+from raytold_jax.told import load_params
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import (  # noqa: E402
+    compile_seconds,
+    fmt_ms,
+    fmt_rate,
+    interleaved,
+    markdown_table,
+    quick_mode,
+    section_preamble,
+    write_section,
+)
+
+HEADING = "## RAY-TOLD planner (make bench-raytold)"
+
+
+def main() -> None:
+    quick = quick_mode()
+    repeats = 3 if quick else 15
+    params_env = EnvParams()
+    model, model_cfg = load_params(DEFAULT_CKPT)
+    configs = {
+        "MPPI": PlannerConfig(),
+        "RAY-TOLD (α=0.1)": PlannerConfig(method="raytold", alpha=0.1),
+    }
+    obs, _ = reset(jax.random.PRNGKey(0), params_env)
+    batch_obs, _ = jax.vmap(reset, in_axes=(0, None))(
+        jax.random.split(jax.random.PRNGKey(1), 100), params_env
+    )
+    keys = jax.random.split(jax.random.PRNGKey(2), 100)
+    single, batched, compiles = {}, {}, {}
+    for name, cfg in configs.items():
+        plan = make_plan(cfg, params_env, model_cfg)
+        state = init_plan_state(obs, cfg)
+        states = init_plan_state(batch_obs, cfg)
+        one = jax.jit(plan)
+        many = jax.jit(jax.vmap(plan, in_axes=(None, 0, 0)))
+        compiles[name] = compile_seconds(plan, model, state, keys[0])
+        single[name] = lambda f=one, s=state: jax.block_until_ready(f(model, s, keys[0]))
+        batched[name] = lambda f=many, s=states: jax.block_until_ready(f(model, s, keys))
+    t_single = interleaved(single, repeats, number=5)
+    t_batch = interleaved(batched, max(2, repeats // 3))
+    base = "MPPI"
+    rows = []
+    for name in configs:
+        per_plan = t_single[name].median
+        rows.append(
+            [
+                name,
+                fmt_ms(per_plan),
+                f"{per_plan / t_single[base].median:.2f}x",
+                fmt_rate(100 / t_batch[name].median),
+                f"{compiles[name]:.1f} s",
+            ]
+        )
+    rt = t_single["RAY-TOLD (α=0.1)"].median
+    ratio = rt / t_single[base].median
+    lines = section_preamble(
+        "make bench-raytold",
+        [
+            f"Model: `{DEFAULT_CKPT}` (MLP {model_cfg.hidden_dim}, latent {model_cfg.latent_dim}, "
+            f"{model_cfg.num_q} Q heads). K = 256, H = 30, M = 3. Medians of {repeats} repeats of "
+            "5 calls, both planners interleaved in one process.",
+            "",
+            markdown_table(
+                ["planner", "1 env, per plan", "vs MPPI", "100 envs, plans/s", "compile"], rows
+            ),
+            "",
+            f"Goal ≤ 15 ms per RAY-TOLD plan: **{'met' if rt <= 0.015 else 'not met'}** "
+            f"({fmt_ms(rt)}); goal ≤ 1.5x the baseline: "
+            f"**{'met' if ratio <= 1.5 else 'not met'}** ({ratio:.2f}x). Most of the extra cost "
+            "is the terminal value: the encoder, policy and Q heads on K x M = 768 terminal "
+            "observations per call.",
+        ],
+    )
+    reproduce = Path("results/paper/reproduce_time.json")
+    if reproduce.exists():
+        wall = json.loads(reproduce.read_text())["wall_s"]
+        lines.append(
+            f"\n`make reproduce`, paper suite (rows not already present), last recorded: "
+            f"{wall / 60:.1f} min."
+        )
+    body = "\n".join(lines)
+    print(body)
+    if not quick:
+        write_section(HEADING, body)
+
+
+if __name__ == "__main__":
+    main()
