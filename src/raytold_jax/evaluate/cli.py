@@ -32,6 +32,7 @@ class Method:
     params: Any
     config: PlannerConfig
     ckpt: str | None
+    model_cfg: Any = None
 
 
 # TD-MPC2 plans 3 steps ahead in latent space; 5 steps (0.5 s) is our compromise between that
@@ -70,7 +71,7 @@ def build_method(
         cfg = PlannerConfig(method="latent", alpha=alpha, horizon=LATENT_HORIZON)
         name, label = f"latent_a{alpha:g}", f"Latent-space MPPI (TD-MPC2-style, α={alpha:g})"
     plan = make_plan(cfg, env_params, model_cfg)
-    return Method(name, label, plan, params, cfg, str(path))
+    return Method(name, label, plan, params, cfg, str(path), model_cfg)
 
 
 def plan_latency(method: Method, obs: np.ndarray, repeats: int = 20) -> float:
