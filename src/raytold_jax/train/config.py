@@ -153,7 +153,9 @@ def _cpu() -> TrainConfig:
         n_envs=16,
         batch_size=128,
         buffer_capacity=50_000,
-        total_steps=30_000,
+        # 15 000 steps (240 000 env steps): training success plateaus from ~100 000 env steps
+        # on (docs/training.md); the shipped model is exactly this run, 19 min on 2 cores.
+        total_steps=15_000,
         seed_steps=100,
         resets_per_step=1,
         log_every=100,
