@@ -94,7 +94,9 @@ def test_table_matches_json(tmp_path):
     assert cells[1].startswith("80.0%")
     assert cells[2] == "+100.00%"  # (0.8 - 0.4) / 0.4
     assert cells[3].startswith("20.0%") and cells[4] == "+0.00%"
-    assert cells[9] == "5"
+    assert cells[7].startswith("0.0%")  # out of bounds
+    assert cells[8].startswith("0.0%")  # timeout
+    assert cells[10] == "5"
     assert render_table(results) in table
 
 

@@ -65,8 +65,8 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
     base = results.get(BASELINE)
     header = (
         "| Method | Success Rate | Improv. | Collision Rate | Improv. | Safety Margin | Improv. "
-        "| Timeout | p (McNemar vs MPPI) | Episodes |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n"
+        "| Out of bounds | Timeout | p (McNemar vs MPPI) | Episodes |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     for name, data in results.items():
@@ -88,7 +88,7 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
         rows.append(
             f"| {data.get('label', name)} | {_rate(m, 'success')} | {imp_s} | "
             f"{_rate(m, 'collision')} | {imp_c} | {m['safety_margin']:.2f} m | {imp_m} | "
-            f"{_rate(m, 'timeout')} | {p_text} | {m['episodes']} |"
+            f"{_rate(m, 'out_of_bounds')} | {_rate(m, 'timeout')} | {p_text} | {m['episodes']} |"
         )
     note = (
         "\nRates: % with 95% Wilson intervals. Improv.: relative to MPPI (success and safety "
