@@ -4,7 +4,11 @@ outcomes differ most, each method's path over the obstacles' tracks, and a side-
     python experiments/figure3.py --methods mppi raytold:0.1 raytold:0.2
 
 Scenarios are ranked by how many methods disagree with MPPI's outcome there, RAY-TOLD successes
-over MPPI failures first, then MPPI successes over RAY-TOLD failures.
+over MPPI failures first, then MPPI successes over RAY-TOLD failures. The twelve best candidates
+are re-simulated in one small batch and the four that still disagree most are drawn: XLA rounds
+a batch of 12 differently from the suite's batch of 100 (by ~1e-6), and the ego's path through a
+crowd is chaotic enough that such a difference can flip an outcome, so the re-run is ranked again
+rather than trusted to match the table episode for episode.
 """
 
 from __future__ import annotations
@@ -20,22 +24,31 @@ from raytold_jax.evaluate.cli import build_method
 from raytold_jax.evaluate.table import load_results
 
 
-def pick_scenarios(results: dict, names: list[str], count: int = 4) -> list[int]:
-    """Seeds where the listed methods' outcomes differ most from MPPI's."""
-    base = results["mppi"]["episodes"]
-    seeds = np.asarray(base["seed"])
-    base_ok = np.asarray(base["outcome"]) == "success"
+def rank_disagreement(seeds, outcomes: dict[str, np.ndarray], count: int) -> list[int]:
+    """Positions of the ``count`` seeds where the other methods' success differs most from
+    MPPI's: most wins over MPPI first, then most losses."""
+    base_ok = np.asarray(outcomes["mppi"]) == "success"
     wins = np.zeros(len(seeds))
     losses = np.zeros(len(seeds))
-    for name in names:
-        if name == "mppi" or name not in results:
+    for name, outcome in outcomes.items():
+        if name == "mppi":
             continue
-        ok = np.asarray(results[name]["episodes"]["outcome"]) == "success"
+        ok = np.asarray(outcome) == "success"
         wins += ok & ~base_ok
         losses += ~ok & base_ok
-    order = np.lexsort((seeds, -losses, -wins))  # most RAY-TOLD wins first, then its losses
-    chosen = [int(seeds[i]) for i in order if wins[i] + losses[i] > 0][:count]
-    return chosen or [int(s) for s in seeds[:count]]
+    order = np.lexsort((np.asarray(seeds), -losses, -wins))
+    return [int(i) for i in order[:count]]
+
+
+def subset(run: dict, positions: list[int]) -> dict:
+    """The recorded run restricted to the scenarios at ``positions`` (time-major traces too)."""
+    time_major = {"ego", "obstacles", "live"}
+    return {
+        key: (value[:, positions] if key in time_major else value[positions])
+        if isinstance(value, np.ndarray)
+        else value
+        for key, value in run.items()
+    }
 
 
 def main() -> None:
@@ -47,9 +60,17 @@ def main() -> None:
     args = parser.parse_args()
     params = EnvParams()
     methods = [build_method(name, alpha) for name, alpha in map(parse_method, args.methods)]
-    seeds = pick_scenarios(load_results(args.results), [m.name for m in methods])
+    results = load_results(args.results)
+    names = [m.name for m in methods if m.name in results]
+    seeds = np.asarray(results["mppi"]["episodes"]["seed"])
+    table = {name: results[name]["episodes"]["outcome"] for name in names}
+    candidates = [int(seeds[i]) for i in rank_disagreement(seeds, table, 12)]
+    runs = record(methods, candidates, params)
+    rerun = {name: run["outcome"] for name, run in runs.items()}
+    chosen = rank_disagreement(candidates, rerun, 4)
+    seeds = [candidates[i] for i in chosen]
+    runs = {name: subset(run, chosen) for name, run in runs.items()}
     print(f"scenarios: {seeds}")
-    runs = record(methods, seeds, params)
     labels = {m.name: m.label for m in methods}
     plot_trajectories(runs, labels, seeds, params, Path(args.out))
     print(f"wrote {args.out}")
