@@ -16,7 +16,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from raytold_jax.env import OUTCOMES, EnvParams, reset, step
-from raytold_jax.planner import PlanState, init_plan_state, observe
+from raytold_jax.planner import PlanState, observe
 
 # Streams of the per-scenario key: reset, env steps, planner.
 _RESET, _ENV, _PLAN = 0, 1, 2
@@ -103,8 +103,7 @@ def run_episodes(
     seeds_arr = jnp.asarray(np.asarray(seeds, dtype=np.int64), dtype=jnp.uint32)
     keys = jax.vmap(scenario_keys)(seeds_arr)
     obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], env_params)
-    plan_state = jax.vmap(lambda o: init_plan_state(o))(obs)
-    plan_state = PlanState(obs=plan_state.obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
+    plan_state = PlanState(obs=obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
     n = len(seeds)
     carry = (
         env_state,
