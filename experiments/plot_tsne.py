@@ -70,9 +70,11 @@ def main() -> None:
     z = np.asarray(encode(method.params, jnp.asarray(obs[pick]), method.model_cfg))
     embedded = TSNE(n_components=2, perplexity=40, init="pca", random_state=0).fit_transform(z)
     fig, ax = plt.subplots(figsize=(6.4, 5.2))
-    shown = np.clip(gap[pick], 0.0, 3.0)
-    points = ax.scatter(embedded[:, 0], embedded[:, 1], c=shown, cmap="RdYlBu", s=6, vmin=0, vmax=3)
-    fig.colorbar(points, ax=ax, label="distance to nearest obstacle surface (m, clipped at 3)")
+    shown = np.clip(gap[pick], 0.0, 1.5)  # in this crowd clearances beyond 1.5 m are rare
+    points = ax.scatter(
+        embedded[:, 0], embedded[:, 1], c=shown, cmap="RdYlBu", s=6, vmin=0, vmax=1.5
+    )
+    fig.colorbar(points, ax=ax, label="distance to nearest obstacle surface (m, clipped at 1.5)")
     ax.set_title(f"t-SNE of z_t ({len(pick)} states, RAY-TOLD α=0.1 rollouts)")
     ax.set_xticks([])
     ax.set_yticks([])
