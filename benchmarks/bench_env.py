@@ -375,29 +375,20 @@ def render(params, compile_s, env_t, per_call, crowd_t, steps_per, scene, n_acti
             ["what (EnvParams(), 256 envs)", "env-steps/s", "per call", "CPU cores busy"],
             [
                 [
-                    f"full step, {SCAN_STEPS} steps per call in lax.scan",
-                    fmt_rate(full),
-                    fmt_ms(env_t["full_scan"].median),
-                    f"{env_t['full_scan'].cores_used:.2f}",
-                ],
-                [
-                    "full step, one step per call (Python dispatch included)",
-                    fmt_rate(rate(env_t["full_call"], per_call["full_call"])),
-                    fmt_ms(env_t["full_call"].median),
-                    f"{env_t['full_call'].cores_used:.2f}",
-                ],
-                [
-                    f"LiDAR scan alone (vmap cast_rays), {SCAN_STEPS} per call in lax.scan",
-                    fmt_rate(rate(env_t["rays_scan"], per_call["rays_scan"])),
-                    fmt_ms(env_t["rays_scan"].median),
-                    f"{env_t['rays_scan'].cores_used:.2f}",
-                ],
-                [
-                    "LiDAR scan alone, one per call",
-                    fmt_rate(rate(env_t["rays_call"], per_call["rays_call"])),
-                    fmt_ms(env_t["rays_call"].median),
-                    f"{env_t['rays_call'].cores_used:.2f}",
-                ],
+                    label,
+                    fmt_rate(rate(env_t[key], per_call[key])),
+                    fmt_ms(env_t[key].median),
+                    f"{env_t[key].cores_used:.2f}",
+                ]
+                for label, key in (
+                    (f"full step, {SCAN_STEPS} steps per call in lax.scan", "full_scan"),
+                    ("full step, one step per call (Python dispatch included)", "full_call"),
+                    (
+                        f"LiDAR scan alone (vmap cast_rays), {SCAN_STEPS} per call in lax.scan",
+                        "rays_scan",
+                    ),
+                    ("LiDAR scan alone, one per call", "rays_call"),
+                )
             ],
         )
     )

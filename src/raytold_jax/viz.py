@@ -92,6 +92,13 @@ def _ego_polygon(ego: np.ndarray) -> np.ndarray:
     return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
 
 
+def _obstacle_marker(colour: str, label: str) -> Line2D:
+    """A legend entry: an obstacle disc of ``colour``."""
+    return Line2D(
+        [], [], ls="none", marker="o", ms=8, mfc=colour, mec="black", mew=0.4, label=label
+    )
+
+
 def draw_scene(
     ax: Axes,
     state: EnvState,
@@ -192,28 +199,8 @@ def draw_scene(
         handles = [
             Patch(fc=COLOURS["ego"], label="ego (heading)"),
             Patch(fc=COLOURS["goal"], alpha=0.4, ec=COLOURS["goal"], label="goal region"),
-            Line2D(
-                [],
-                [],
-                ls="none",
-                marker="o",
-                ms=8,
-                mfc=COLOURS["detected"],
-                mec="black",
-                mew=0.4,
-                label="detected obstacle",
-            ),
-            Line2D(
-                [],
-                [],
-                ls="none",
-                marker="o",
-                ms=8,
-                mfc=COLOURS["undetected"],
-                mec="black",
-                mew=0.4,
-                label="undetected obstacle",
-            ),
+            _obstacle_marker(COLOURS["detected"], "detected obstacle"),
+            _obstacle_marker(COLOURS["undetected"], "undetected obstacle"),
             Line2D([], [], color=COLOURS["beam"], lw=1.0, label="LiDAR beam (hit)"),
             Line2D([], [], color=COLOURS["beam_miss"], lw=1.0, label="LiDAR beam (no hit)"),
             Line2D(

@@ -12,7 +12,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from raytold_jax.env import EnvParams
+from raytold_jax.env import EnvParams, reset
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.runner import run_episodes
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
@@ -97,8 +97,6 @@ def evaluate(
         method.plan, method.params, seeds, env_params, method.config.horizon, desc=method.name
     )
     metrics = summarize(episodes, env_params.dt)
-    from raytold_jax.env import reset
-
     first_obs, _ = reset(jax.random.PRNGKey(0), env_params)
     metrics["plan_ms_single_env"] = plan_latency(method, first_obs)
     metrics["wall_s"] = episodes["wall_s"]
