@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import matplotlib
 import numpy as np
@@ -17,36 +16,11 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from raytold_jax.env import EnvParams, reset, step  # noqa: E402
+from raytold_jax.env import EnvParams  # noqa: E402
 from raytold_jax.evaluate.cli import build_method  # noqa: E402
-from raytold_jax.evaluate.runner import env_step_key, scenario_keys  # noqa: E402
+from raytold_jax.evaluate.runner import closed_loop_trace  # noqa: E402
 from raytold_jax.evaluate.suites import parse_seeds  # noqa: E402
-from raytold_jax.planner import init_plan_state, observe  # noqa: E402
 from raytold_jax.told import encode  # noqa: E402
-
-
-def collect(method, seeds: list[int], params: EnvParams, steps: int):
-    """Observations (T, N, obs), clearances (T, N) and live masks (T, N) of closed-loop runs."""
-    keys = jax.vmap(scenario_keys)(jnp.asarray(seeds, jnp.uint32))
-    obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], params)
-    plan_state = init_plan_state(obs, method.config)
-
-    def one(carry, t):
-        env_state, plan_state, done = carry
-        action, plan_state = jax.vmap(method.plan, in_axes=(None, 0, 0))(
-            method.params, plan_state, jax.vmap(lambda p: jax.random.fold_in(p, t))(keys["plan"])
-        )
-        step_keys = jax.vmap(lambda s: env_step_key(s, t))(keys)
-        obs, env_state, _, finished, info = jax.vmap(step, in_axes=(0, 0, 0, None))(
-            step_keys, env_state, action, params
-        )
-        plan_state = observe(plan_state, obs)
-        out = (obs, info["clearance"], ~done)
-        return (env_state, plan_state, done | finished), out
-
-    init = (env_state, plan_state, jnp.zeros(len(seeds), bool))
-    _, (obs, gap, live) = jax.jit(lambda c: jax.lax.scan(one, c, jnp.arange(steps)))(init)
-    return np.asarray(obs), np.asarray(gap), np.asarray(live)
 
 
 def main() -> None:
@@ -63,8 +37,17 @@ def main() -> None:
         raise SystemExit("plot_tsne needs scikit-learn: pip install -e '.[viz]'") from None
     params = EnvParams()
     method = build_method("raytold", 0.1, args.ckpt)
-    obs, gap, live = collect(method, parse_seeds(None, args.seeds), params, args.steps)
-    obs, gap = obs[live], gap[live]
+    trace = closed_loop_trace(
+        method.plan,
+        method.params,
+        parse_seeds(None, args.seeds),
+        params,
+        method.config.horizon,
+        args.steps,
+    )
+    # obs[t + 1] is the observation taken after step t, where clearance[t] was measured.
+    live = trace["live"][1:]
+    obs, gap = trace["obs"][1:][live], trace["clearance"][:-1][live]
     rng = np.random.default_rng(0)
     pick = rng.choice(len(obs), size=min(args.max_points, len(obs)), replace=False)
     z = np.asarray(encode(method.params, jnp.asarray(obs[pick]), method.model_cfg))

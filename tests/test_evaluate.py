@@ -10,7 +10,7 @@ import pytest
 
 from raytold_jax.env import EnvParams
 from raytold_jax.evaluate.metrics import summarize
-from raytold_jax.evaluate.runner import run_episodes
+from raytold_jax.evaluate.runner import closed_loop_trace, run_episodes
 from raytold_jax.evaluate.stats import mcnemar_exact, wilson_interval
 from raytold_jax.evaluate.suites import parse_seeds
 from raytold_jax.evaluate.table import load_results, render_table, write_table
@@ -142,3 +142,23 @@ def test_compacting_finished_episodes_changes_nothing():
     assert len(set(compacted["steps"].tolist())) > 4  # episodes end at many different times
     for key in ("outcome", "steps", "min_clearance", "mean_clearance", "path_length"):
         np.testing.assert_array_equal(compacted[key], full[key])
+
+
+def test_closed_loop_trace_agrees_with_run_episodes():
+    """The step-by-step trace replays the same episodes as the harness, and its returns add up."""
+    params = EnvParams(max_steps=40)
+    plan = make_plan(PlannerConfig(num_samples=16, horizon=5, iterations=1), params)
+    seeds = [3, 4, 5]
+    episodes = run_episodes(plan, None, seeds, params, horizon=5, progress=False)
+    trace = closed_loop_trace(plan, None, seeds, params, horizon=5)
+    assert trace["obs"].shape == (40, 3, 186)
+    np.testing.assert_array_equal(trace["live"].sum(axis=0), episodes["steps"])
+    # live is True up to and including each episode's last step, then False for good.
+    assert np.all(trace["live"][1:] <= trace["live"][:-1])
+    ended_by_termination = (trace["live"] & trace["terminated"]).any(axis=0)
+    np.testing.assert_array_equal(ended_by_termination, episodes["outcome"] != "timeout")
+    np.testing.assert_allclose(
+        trace["clearance"].min(axis=0, where=trace["live"], initial=np.inf),
+        episodes["min_clearance"],
+        rtol=1e-6,
+    )

@@ -177,3 +177,49 @@ def run_episodes(
             ego=ego, obstacles=obstacles, live=live, active=active, start_obstacles=start_obstacles
         )
     return result
+
+
+def closed_loop_trace(
+    plan: Callable,
+    model_params: Any,
+    seeds: Sequence[int],
+    env_params: EnvParams | None = None,
+    horizon: int = 30,
+    steps: int | None = None,
+) -> dict[str, np.ndarray]:
+    """Step-by-step record of ``plan`` driving the scenarios ``seeds`` for ``steps`` env steps
+    (default: the episode limit), all in one jitted ``lax.scan``; finished episodes stop there.
+
+    Returns (T, N, ...) numpy arrays: ``obs`` (the observation the planner saw before each step,
+    (T, N, 186)), ``reward``, ``terminated``, ``collision``, ``clearance`` (m, after the step)
+    and ``live`` (the episode had not ended before that step).
+    """
+    env_params = env_params or EnvParams()
+    steps = env_params.max_steps if steps is None else steps
+    keys = jax.vmap(scenario_keys)(jnp.asarray(np.asarray(seeds, np.int64), jnp.uint32))
+    obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], env_params)
+    plan_state = PlanState(obs=obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
+    batched_plan = jax.vmap(plan, in_axes=(None, 0, 0))
+    batched_step = jax.vmap(step, in_axes=(0, 0, 0, None))
+
+    def one(carry, t):
+        env_state, plan_state, done = carry
+        plan_keys = jax.vmap(lambda k: jax.random.fold_in(k, t))(keys["plan"])
+        action, plan_state_next = batched_plan(model_params, plan_state, plan_keys)
+        step_keys = jax.vmap(lambda k: env_step_key(k, t))(keys)
+        obs, env_state, reward, finished, info = batched_step(
+            step_keys, env_state, action, env_params
+        )
+        record = {
+            "obs": plan_state.obs,
+            "reward": reward,
+            "terminated": info["terminated"],
+            "collision": info["collision"],
+            "clearance": info["clearance"],
+            "live": ~done,
+        }
+        return (env_state, observe(plan_state_next, obs), done | finished), record
+
+    init = (env_state, plan_state, jnp.zeros(len(seeds), bool))
+    run = jax.jit(lambda c: jax.lax.scan(one, c, jnp.arange(steps))[1])
+    return jax.tree.map(np.asarray, run(init))

@@ -1,0 +1,55 @@
+"""The training variants tried to make RAY-TOLD beat MPPI (docs/raytold_attempts.md).
+
+    python experiments/train_variants.py small            # -> runs/variant_small
+    python experiments/train_variants.py planner-data     # -> runs/variant_planner-data
+
+Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
+result on calibration seeds, never on the suites:
+
+    python -m raytold_jax.evaluate --method raytold --alpha 0.2 --seeds 100000:100100 \\
+        --ckpt runs/variant_small --results runs/calib_small
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from raytold_jax.planner.config import PlannerConfig
+from raytold_jax.train.config import TrainConfig, preset
+from raytold_jax.train.loop import train
+
+
+def small() -> TrainConfig:
+    """MLPs of 128 instead of 256 (encoder too): a cheaper terminal value for the planner."""
+    base = preset("cpu")
+    return dataclasses.replace(
+        base, told=dataclasses.replace(base.told, hidden_dim=128, encoder_dim=128)
+    )
+
+
+def planner_data() -> TrainConfig:
+    """``small``, with the hybrid planner collecting the data instead of the noisy policy
+    (RAY-TOLD, alpha 0.1, at K = 128 and M = 2 to halve its cost, in 8 envs)."""
+    return dataclasses.replace(
+        small(),
+        n_envs=8,
+        behaviour="planner",
+        planner=PlannerConfig(method="raytold", alpha=0.1, num_samples=128, iterations=2),
+    )
+
+
+VARIANTS = {"small": small, "planner-data": planner_data}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("variant", choices=sorted(VARIANTS))
+    parser.add_argument("--run-dir", default=None, help="default: runs/variant_<variant>")
+    args = parser.parse_args()
+    cfg = VARIANTS[args.variant]()
+    train(cfg, args.run_dir or f"runs/variant_{args.variant}")
+
+
+if __name__ == "__main__":
+    main()
