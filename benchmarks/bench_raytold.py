@@ -17,6 +17,9 @@ import jax
 from raytold_jax.env import EnvParams, reset
 from raytold_jax.evaluate.cli import DEFAULT_CKPT
 from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
+from raytold_jax.planner.hypotheses import hypotheses_from_observation
+from raytold_jax.planner.latent import policy_sequence, terminal_value
+from raytold_jax.planner.mppi import terminal_observations
 from raytold_jax.told import load_params
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -32,6 +35,67 @@ from common import (  # noqa: E402
 )
 
 HEADING = "## RAY-TOLD planner (make bench-raytold)"
+
+
+def cost_breakdown(
+    model: dict, model_cfg: object, obs: jax.Array, params_env: EnvParams, repeats: int
+) -> list[str]:
+    """Where RAY-TOLD's extra time goes: each model-side piece timed alone, per plan call."""
+    cfg = PlannerConfig(method="raytold", alpha=0.1)
+    hypotheses = hypotheses_from_observation(obs, params_env)
+    goal = obs[:2] + obs[4:6]
+    spread = 0.5 * jax.random.normal(jax.random.PRNGKey(3), (cfg.num_samples, 4))
+    final_egos = obs[:4] + spread
+    cast = jax.jit(lambda e: terminal_observations(e, goal, hypotheses, cfg, params_env))
+    terminal_obs = cast(final_egos)
+    value = jax.jit(lambda o: terminal_value(model, o, model_cfg))
+    unroll = jax.jit(lambda o: policy_sequence(model, o, cfg.horizon, model_cfg))
+    pieces = {
+        f"scan cast at the K = {cfg.num_samples} rollout ends": (
+            lambda: jax.block_until_ready(cast(final_egos)),
+            cfg.iterations,
+        ),
+        f"encoder + policy + Q heads on K = {cfg.num_samples} terminal observations": (
+            lambda: jax.block_until_ready(value(terminal_obs)),
+            cfg.iterations,
+        ),
+        f"u^π: policy unrolled H = {cfg.horizon} steps in latent space": (
+            lambda: jax.block_until_ready(unroll(obs)),
+            1,
+        ),
+    }
+    timed = interleaved({name: fn for name, (fn, _) in pieces.items()}, repeats, number=5)
+    rows = [
+        [name, fmt_ms(timed[name].median), str(per_call), fmt_ms(per_call * timed[name].median)]
+        for name, (_, per_call) in pieces.items()
+    ]
+    return [
+        "Where the extra time goes (each piece jitted and timed alone, medians):",
+        "",
+        markdown_table(["piece", "one evaluation", "per plan call", "per plan"], rows),
+    ]
+
+
+def eval_times() -> list[str]:
+    """Wall time of every committed Table II row (what ``make reproduce`` spends per suite)."""
+    lines = []
+    for suite in ("paper", "large"):
+        rows = sorted(Path("results", suite).glob("*.json"))
+        walls = {}
+        for path in rows:
+            data = json.loads(path.read_text())
+            if "metrics" in data:
+                walls[data["label"]] = data["metrics"]["wall_s"]
+        if not walls:
+            continue
+        detail = ", ".join(f"{label} {wall / 60:.1f}" for label, wall in walls.items())
+        lines.append(
+            f"`make reproduce`, `{suite}` suite: {sum(walls.values()) / 60:.0f} min for "
+            f"{len(walls)} rows, as recorded in `results/{suite}/*.json` (minutes: {detail}). "
+            "Rows were often run two at a time on the 2 cores, so each took about twice what it "
+            "would alone.\n"
+        )
+    return lines
 
 
 def main() -> None:
@@ -88,18 +152,10 @@ def main() -> None:
             "",
             f"Goal ≤ 15 ms per RAY-TOLD plan: **{'met' if rt <= 0.015 else 'not met'}** "
             f"({fmt_ms(rt)}); goal ≤ 1.5x the baseline: "
-            f"**{'met' if ratio <= 1.5 else 'not met'}** ({ratio:.2f}x). Most of the extra cost "
-            "is the terminal value: the encoder, policy and Q heads on K x M = 768 terminal "
-            "observations per call.",
+            f"**{'met' if ratio <= 1.5 else 'not met'}** ({ratio:.2f}x).",
         ],
     )
-    reproduce = Path("results/paper/reproduce_time.json")
-    if reproduce.exists():
-        wall = json.loads(reproduce.read_text())["wall_s"]
-        lines.append(
-            f"\n`make reproduce`, paper suite (rows not already present), last recorded: "
-            f"{wall / 60:.1f} min."
-        )
+    lines += ["", *cost_breakdown(model, model_cfg, obs, params_env, repeats), "", *eval_times()]
     body = "\n".join(lines)
     print(body)
     if not quick:

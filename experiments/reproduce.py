@@ -2,13 +2,12 @@
 TD-MPC2-style latent planning, on the ``paper`` and ``large`` suites (``make reproduce``).
 
 Results already in ``results/<suite>/`` are kept unless ``--force``; tables are regenerated.
+Each row's JSON records its wall time (``make bench-raytold`` sums them per suite).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import time
 from pathlib import Path
 
 from raytold_jax.evaluate.cli import build_method, evaluate
@@ -35,7 +34,6 @@ def main() -> None:
     for suite in args.suites:
         folder = Path(args.results) / suite
         seeds = parse_seeds(suite)
-        start = time.perf_counter()
         for method_name, alpha in ROWS:
             method = build_method(method_name, alpha, args.ckpt)
             if (folder / f"{method.name}.json").exists() and not args.force:
@@ -44,8 +42,6 @@ def main() -> None:
             result = evaluate(method, seeds, folder)
             m = result["metrics"]
             print(f"{suite}: {method.label}: success {100 * m['success']['rate']:.1f}%", flush=True)
-        wall = time.perf_counter() - start
-        (folder / "reproduce_time.json").write_text(json.dumps({"wall_s": wall}))
         print(write_table(folder).read_text())
 
 
