@@ -36,6 +36,16 @@ def env_step_key(seed_keys: dict[str, jax.Array], t: jax.Array) -> jax.Array:
     return jax.random.fold_in(seed_keys["env"], t)
 
 
+def start_scenarios(
+    seeds: Sequence[int], env_params: EnvParams, horizon: int
+) -> tuple[dict[str, jax.Array], Any, PlanState]:
+    """Per-scenario keys, reset env states and fresh planner states (zero warm start over
+    ``horizon`` steps) for ``seeds``, batched along the first axis."""
+    keys = jax.vmap(scenario_keys)(jnp.asarray(np.asarray(seeds, np.int64), jnp.uint32))
+    obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], env_params)
+    return keys, env_state, PlanState(obs=obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
+
+
 def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record: bool) -> Callable:
     """A jitted function advancing every unfinished scenario by ``chunk`` steps."""
 
@@ -100,10 +110,7 @@ def run_episodes(
     ``start_obstacles`` (N, slots, 2) and ``live`` (T, N).
     """
     env_params = env_params or EnvParams()
-    seeds_arr = jnp.asarray(np.asarray(seeds, dtype=np.int64), dtype=jnp.uint32)
-    keys = jax.vmap(scenario_keys)(seeds_arr)
-    obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], env_params)
-    plan_state = PlanState(obs=obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
+    keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon)
     n = len(seeds)
     carry = (
         env_state,
@@ -157,8 +164,7 @@ def run_episodes(
                 carry, keys = jax.tree.map(lambda x, p=positions: x[p], (carry, keys))
                 index = index[positions]
     wall = time.perf_counter() - start
-    outcome_flags = final_flags
-    stats = final_stats
+    outcome_flags, stats = final_flags, final_stats
     if not (outcome_flags.sum(axis=1) == 1).all():
         raise RuntimeError("run_episodes: an episode ended without exactly one outcome")
     result = {
@@ -196,9 +202,7 @@ def closed_loop_trace(
     """
     env_params = env_params or EnvParams()
     steps = env_params.max_steps if steps is None else steps
-    keys = jax.vmap(scenario_keys)(jnp.asarray(np.asarray(seeds, np.int64), jnp.uint32))
-    obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], env_params)
-    plan_state = PlanState(obs=obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
+    keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon)
     batched_plan = jax.vmap(plan, in_axes=(None, 0, 0))
     batched_step = jax.vmap(step, in_axes=(0, 0, 0, None))
 
