@@ -2,6 +2,7 @@
 
     python experiments/train_variants.py small            # -> runs/variant_small
     python experiments/train_variants.py planner-data     # -> runs/variant_planner-data
+    python experiments/train_variants.py mixed-data       # -> runs/variant_mixed-data
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
 result on calibration seeds, never on the suites:
@@ -39,7 +40,19 @@ def planner_data() -> TrainConfig:
     )
 
 
-VARIANTS = {"small": small, "planner-data": planner_data}
+def mixed_data() -> TrainConfig:
+    """``small`` with 16 envs, of which the hybrid planner (as in ``planner-data``) drives 4 and
+    the noisy policy the other 12: the value sees the states the planner reaches, and the TD
+    targets' bootstrap actions pi(s') stay among actions the data holds."""
+    return dataclasses.replace(
+        small(),
+        behaviour="planner",
+        planner=planner_data().planner,
+        planner_envs=4,
+    )
+
+
+VARIANTS = {"small": small, "planner-data": planner_data, "mixed-data": mixed_data}
 
 
 def main() -> None:

@@ -144,6 +144,23 @@ def test_planner_behaviour_acts_with_the_model():
     # The config round-trips through a checkpoint's JSON.
     assert TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
+    # planner_envs=2: the planner drives the first 2 envs exactly as above (same keys), the
+    # noisy policy the other 2.
+    mixed = loop.make_train(dataclasses.replace(cfg, planner_envs=2))
+    mixed_action, mixed_state = jax.jit(mixed.behaviour)(
+        params, obs, init_plan_state(obs[:2], tiny), jax.random.key(2)
+    )
+    assert mixed_state.mean.shape == (2, 4, 2)
+    policy_action, _ = jax.jit(loop.make_train(preset("smoke")).behaviour)(
+        params, obs, None, jax.random.key(2)
+    )
+    assert not np.allclose(mixed_action[:2], policy_action[:2])
+    np.testing.assert_array_equal(mixed_action[2:], policy_action[2:])
+    with pytest.raises(ValueError, match="planner_envs"):
+        dataclasses.replace(cfg, planner_envs=5)
+    with pytest.raises(ValueError, match="planner_envs"):
+        preset("smoke", planner_envs=2)
+
 
 def test_reset_pool_autoresets_like_step_autoreset():
     params = EnvParams(max_steps=3)  # every episode times out at its 3rd step

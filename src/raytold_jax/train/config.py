@@ -33,10 +33,13 @@ class TrainConfig:
     # (normalised action units, i.e. a fraction of [3 m/s^2, pi/4 rad]), so exploration
     # survives a policy whose std has shrunk. "planner": the hybrid planner
     # (raytold_jax.planner with the model being trained) acts, with the settings ``planner``;
-    # it costs K rollouts of H steps per env step.
+    # it costs K rollouts of H steps per env step. ``planner_envs`` (behaviour "planner" only)
+    # lets the planner drive just the first that many envs and the noisy policy the rest, so
+    # that the data also holds the policy's own actions, which the TD targets bootstrap from.
     behaviour: str = "policy"
     explore_std: float = 0.1
     planner: PlannerConfig | None = None
+    planner_envs: int | None = None
     # Fresh episodes generated per step for the reset pool (``train.envs``): a reset costs ~80
     # env steps, so finished episodes draw from a pool refilled at this rate instead.
     resets_per_step: int = 16
@@ -75,6 +78,18 @@ class TrainConfig:
             raise ValueError(
                 "TrainConfig.planner must be given exactly when behaviour is 'planner'"
             )
+        if self.planner_envs is not None:
+            if self.behaviour != "planner":
+                raise ValueError("TrainConfig.planner_envs needs behaviour 'planner'")
+            if not (
+                isinstance(self.planner_envs, int)
+                and not isinstance(self.planner_envs, bool)
+                and 1 <= self.planner_envs <= self.n_envs
+            ):
+                raise ValueError(
+                    f"TrainConfig.planner_envs must be an int in [1, n_envs={self.n_envs}], "
+                    f"got {self.planner_envs!r}"
+                )
         if not (math.isfinite(self.explore_std) and self.explore_std >= 0):
             raise ValueError(f"TrainConfig.explore_std must be >= 0, got {self.explore_std!r}")
         if self.buffer_capacity // self.n_envs < max(self.told.horizon, self.seed_steps):
@@ -110,6 +125,13 @@ class TrainConfig:
                 raise ValueError(
                     f"TrainConfig.told.{name} ({mine}) must match the env's ({theirs})"
                 )
+
+    @property
+    def n_planner_envs(self) -> int:
+        """How many envs (the first ones) the planner drives; the others act with the policy."""
+        if self.behaviour != "planner":
+            return 0
+        return self.n_envs if self.planner_envs is None else self.planner_envs
 
     @property
     def env_steps(self) -> int:

@@ -82,7 +82,9 @@ class Trainer:
             key=k_run,
             episode_return=jnp.zeros(cfg.n_envs),
             episode_length=jnp.zeros(cfg.n_envs, jnp.int32),
-            plan_state=init_plan_state(obs, cfg.planner) if cfg.behaviour == "planner" else None,
+            plan_state=init_plan_state(obs[: cfg.n_planner_envs], cfg.planner)
+            if cfg.n_planner_envs
+            else None,
         )
 
     def behaviour(
@@ -90,20 +92,31 @@ class Trainer:
     ) -> tuple[jax.Array, PlanState | None]:
         """The behaviour's actions (n, 2) in env units for observations (n, 186).
 
-        "policy": a policy-prior sample plus ``explore_std`` Gaussian noise, clipped.
-        "planner": the hybrid planner with the current model, warm-started from ``plan_state``.
+        The first ``cfg.n_planner_envs`` envs act with the hybrid planner and the current model,
+        warm-started from ``plan_state``; the others with a policy-prior sample plus
+        ``explore_std`` Gaussian noise, clipped.
         """
         cfg = self.cfg
         told = cfg.told
-        if cfg.behaviour == "planner":
+        n_planner = cfg.n_planner_envs
+        planned = None
+        if n_planner:
             plan = make_plan(cfg.planner, cfg.env, told)
-            keys = jax.random.split(key, obs.shape[0])
-            return jax.vmap(plan, in_axes=(None, 0, 0))(params, observe(plan_state, obs), keys)
+            # fold_in: keys of their own, apart from the policy's split of ``key`` below.
+            keys = jax.random.split(jax.random.fold_in(key, 1), n_planner)
+            planned, plan_state = jax.vmap(plan, in_axes=(None, 0, 0))(
+                params, observe(plan_state, obs[:n_planner]), keys
+            )
+            if n_planner == obs.shape[0]:
+                return planned, plan_state
         k_pi, k_noise = jax.random.split(key)
         action = policy_sample(params, encode(params, obs, told), k_pi, told)
         noise = denormalize_action(cfg.explore_std * jax.random.normal(k_noise, action.shape), told)
         bound = jnp.asarray(told.action_scale)
-        return jnp.clip(action + noise, -bound, bound), None
+        action = jnp.clip(action + noise, -bound, bound)
+        if planned is not None:
+            action = action.at[:n_planner].set(planned)
+        return action, plan_state
 
     def step(self, carry: Carry, random_actions: jax.Array, learn: jax.Array) -> tuple[Carry, dict]:
         cfg = self.cfg
@@ -154,6 +167,12 @@ class Trainer:
             **{f"{o}_count": jnp.sum(finished * info[o]) for o in OUTCOMES},
             **losses,
         }
+        if 0 < cfg.n_planner_envs < cfg.n_envs:  # the planner's own episodes, apart
+            by_planner = finished[: cfg.n_planner_envs]
+            metrics["planner_episodes_count"] = jnp.sum(by_planner)
+            metrics["planner_success_count"] = jnp.sum(
+                by_planner * info["success"][: cfg.n_planner_envs]
+            )
         carry = Carry(
             agent=agent,
             buffer=buffer,
@@ -166,7 +185,9 @@ class Trainer:
             # A new episode starts the planner from a zero warm start.
             plan_state=None
             if plan_state is None
-            else plan_state.replace(mean=jnp.where(done[:, None, None], 0.0, plan_state.mean)),
+            else plan_state.replace(
+                mean=jnp.where(done[: cfg.n_planner_envs, None, None], 0.0, plan_state.mean)
+            ),
         )
         return carry, metrics
 
@@ -198,6 +219,9 @@ def _summarise(history: list[tuple[dict, bool]], n_envs: int, wall: float) -> di
     out: dict[str, Any] = {"episodes": int(episodes)}
     for o in OUTCOMES:
         out[f"{o}_rate"] = counts[f"{o}_count"] / episodes if episodes else None
+    if "planner_episodes_count" in counts:
+        n = counts["planner_episodes_count"]
+        out["planner_success_rate"] = counts["planner_success_count"] / n if n else None
     out["episode_return"] = counts["return_sum"] / episodes if episodes else None
     out["episode_length"] = counts["length_sum"] / episodes if episodes else None
     out["reward_mean"] = float(np.mean([r["reward_mean"] for r in rows]))
