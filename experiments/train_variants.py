@@ -3,6 +3,7 @@
     python experiments/train_variants.py small            # -> runs/variant_small
     python experiments/train_variants.py planner-data     # -> runs/variant_planner-data
     python experiments/train_variants.py mixed-data       # -> runs/variant_mixed-data
+    python experiments/train_variants.py planner-sarsa    # -> runs/variant_planner-sarsa
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
 result on calibration seeds, never on the suites:
@@ -52,7 +53,20 @@ def mixed_data() -> TrainConfig:
     )
 
 
-VARIANTS = {"small": small, "planner-data": planner_data, "mixed-data": mixed_data}
+def planner_sarsa() -> TrainConfig:
+    """``planner-data`` with SARSA targets (td_bootstrap "behaviour"): the TD target bootstraps
+    from the action the planner took next, so Q is the planner's value, not the policy's, and
+    nothing is bootstrapped from actions the data never tried."""
+    base = planner_data()
+    return dataclasses.replace(base, told=dataclasses.replace(base.told, td_bootstrap="behaviour"))
+
+
+VARIANTS = {
+    "small": small,
+    "planner-data": planner_data,
+    "mixed-data": mixed_data,
+    "planner-sarsa": planner_sarsa,
+}
 
 
 def main() -> None:

@@ -76,6 +76,15 @@ def test_windows_never_mix_episodes_and_wrap_correctly(steps):
         np.testing.assert_array_equal(obs[k + 1, ok, 2], obs[0, ok, 2] + k + 1)
     # Some windows do run into a new episode (so the mask is exercised) and some do not.
     assert 0 < (valid[-1] == 0).sum() < 512
+    # next_action is the action stored one step later (action = global step here), and exists
+    # exactly where the transition did not end its episode and that step was written.
+    has, env = np.asarray(batch["has_next_action"]) > 0, obs[0, :, 0].astype(int)
+    stored_done = np.asarray(state.done)
+    for k in range(H):
+        g = (step0 + k).astype(int)
+        np.testing.assert_array_equal(has[k], ~stored_done[g % buffer.rows, env] & (g + 1 < steps))
+        np.testing.assert_array_equal(batch["next_action"][k, has[k], 0], g[has[k]] + 1)
+    assert 0 < has.sum() < has.size
 
 
 def test_terminated_is_stored_apart_from_timeouts():

@@ -23,6 +23,8 @@ from raytold_jax.told import (
     td_target,
     update,
 )
+from raytold_jax.told.math import logits_to_value
+from raytold_jax.told.networks import normalize_action, q_logits_n, select_heads
 from raytold_jax.told.normalize import feature_dim, normalize_observation
 
 # Tiny networks keep compile and run time low; the shapes of the real ones are tested the same.
@@ -136,6 +138,28 @@ def test_td_target_is_not_bootstrapped_across_termination():
     mask = (jnp.arange(16) % 2).astype(jnp.float32)
     mixed = target(params, next_z, reward, mask, key, TINY)
     np.testing.assert_array_equal(mixed, jnp.where(mask > 0, reward, going))
+
+
+def test_td_target_bootstraps_from_the_stored_next_action_where_there_is_one():
+    """td_bootstrap "behaviour" (SARSA): a' is the buffer's next action where it exists, so the
+    target is r + γ min_heads Q(z', a') for that a'; elsewhere it is the policy's target."""
+    params = jax.jit(_randomise_heads)(init_params(jax.random.key(0), TINY), jax.random.key(1))
+    next_z = jax.jit(encode, static_argnums=2)(
+        params, jax.random.uniform(jax.random.key(2), (16, 186)) * 5.0, TINY
+    )
+    reward, alive, key = jnp.linspace(-130.0, 300.0, 16), jnp.zeros(16), jax.random.key(5)
+    next_action = jax.random.uniform(jax.random.key(3), (16, 2), minval=-1.0, maxval=1.0) * BOUND
+    has = (jnp.arange(16) % 2).astype(jnp.float32)
+    target = jax.jit(td_target, static_argnums=5)
+    policy_target = target(params, next_z, reward, alive, key, TINY)
+    sarsa = target(params, next_z, reward, alive, key, TINY, next_action, has)
+    # The same two target heads (same key), evaluated at the stored action.
+    heads = select_heads(params["target_q"], jax.random.split(key)[1], TINY)
+    logits = q_logits_n(heads, next_z, normalize_action(next_action, TINY), TINY)
+    expected = reward + TINY.gamma * jnp.min(logits_to_value(logits, TINY), axis=0)
+    np.testing.assert_allclose(sarsa[has > 0], expected[has > 0], rtol=1e-5, atol=1e-4)
+    np.testing.assert_array_equal(sarsa[has == 0], policy_target[has == 0])
+    assert float(jnp.max(jnp.abs(sarsa - policy_target))) > 1e-3
 
 
 def test_update_overfits_a_fixed_small_batch(env_obs):

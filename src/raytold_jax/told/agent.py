@@ -11,6 +11,9 @@ Batch layout (time-major, H = cfg.horizon, B = batch size), as ``train.buffer`` 
                                  a timeout is truncation and bootstraps
     valid       (H, B)  float    1 where transition k is in the same episode as transition 0;
                                  every per-step loss term is masked with it
+    next_action (H, B, 2)        the action taken after transition k, and has_next_action (H, B)
+                                 where it exists: read only when ``cfg.td_bootstrap`` is
+                                 "behaviour"
 """
 
 from __future__ import annotations
@@ -89,14 +92,21 @@ def td_target(
     terminated: jax.Array,
     key: jax.Array,
     cfg: TOLDConfig,
+    next_action: jax.Array | None = None,
+    has_next_action: jax.Array | None = None,
 ) -> jax.Array:
-    """r + γ (1 - terminated) min of 2 random target heads at (z', a' ~ π(z')).
+    """r + γ (1 - terminated) min of 2 random target heads at (z', a'), a' ~ π(z').
 
     next_z (..., latent), reward and terminated (...) -> target (...) in reward units. A
     terminated transition's target is its reward alone: nothing after a true end is bootstrapped.
+    With ``next_action`` (..., 2, env units) and ``has_next_action`` (...), a' is that action
+    wherever ``has_next_action`` is 1 (``cfg.td_bootstrap == "behaviour"``, SARSA).
     """
     k_pi, k_heads = jax.random.split(key)
     _, next_a, _ = policy_n(params, next_z, k_pi, cfg)
+    if next_action is not None:
+        taken = normalize_action(next_action, cfg)
+        next_a = jnp.where(has_next_action[..., None] > 0, taken, next_a)
     heads = select_heads(params["target_q"], k_heads, cfg)
     values = logits_to_value(q_logits_n(heads, next_z, next_a, cfg), cfg)
     return reward + cfg.gamma * (1.0 - terminated) * jnp.min(values, axis=0)
@@ -117,8 +127,18 @@ def _model_loss(
     a_n = normalize_action(batch["action"], cfg)
     # Targets from the online encoder without gradient (TD-MPC2).
     next_z = jax.lax.stop_gradient(encode(p, batch["obs"][1:], cfg))
+    behaviour = cfg.td_bootstrap == "behaviour"
     targets = jax.lax.stop_gradient(
-        td_target(p, next_z, batch["reward"], batch["terminated"], key, cfg)
+        td_target(
+            p,
+            next_z,
+            batch["reward"],
+            batch["terminated"],
+            key,
+            cfg,
+            batch["next_action"] if behaviour else None,
+            batch["has_next_action"] if behaviour else None,
+        )
     )
 
     def rollout(z: jax.Array, a: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 
 ACTIVATIONS = ("mish", "silu")
+TD_BOOTSTRAPS = ("policy", "behaviour")
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,11 @@ class TOLDConfig:
     encoder_lr_scale: float = 0.3
     grad_clip_norm: float = 20.0
     tau: float = 0.01  # EMA rate of the target Q heads and of the policy's Q scale
+    # The action the TD target bootstraps with at z': "policy", a' ~ pi(z') (TD-MPC2: Q is the
+    # policy prior's value); "behaviour", the action the data's behaviour took next where the
+    # buffer holds it, pi(z') where it does not (SARSA: Q is the value of whatever collected
+    # the data, e.g. the hybrid planner).
+    td_bootstrap: str = "policy"
 
     def __post_init__(self) -> None:
         positive_ints = (
@@ -96,6 +102,10 @@ class TOLDConfig:
             raise ValueError(
                 f"TOLDConfig.latent_dim ({self.latent_dim}) must be a multiple of simnorm_dim "
                 f"({self.simnorm_dim})"
+            )
+        if self.td_bootstrap not in TD_BOOTSTRAPS:
+            raise ValueError(
+                f"TOLDConfig.td_bootstrap must be one of {TD_BOOTSTRAPS}, got {self.td_bootstrap!r}"
             )
         if self.activation not in ACTIVATIONS:
             raise ValueError(

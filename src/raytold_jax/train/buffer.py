@@ -89,7 +89,9 @@ class ReplayBuffer:
 
     def sample(self, state: BufferState, key: jax.Array, batch_size: int) -> dict[str, jax.Array]:
         """``batch_size`` windows of H transitions, time-major (see ``told.agent`` for the layout):
-        obs (H + 1, B, obs_dim), action (H, B, 2), reward / terminated / valid (H, B) float32.
+        obs (H + 1, B, obs_dim), action (H, B, 2), reward / terminated / valid (H, B) float32,
+        and next_action (H, B, 2): the action taken right after each transition, with
+        has_next_action (H, B) float32, 1 where that action is stored and in the same episode.
 
         Needs ``size >= H`` rows (the training loop's seed phase guarantees it).
         """
@@ -98,12 +100,15 @@ class ReplayBuffer:
         # Logical start j counts from the oldest row; windows lie inside the written rows.
         start = jax.random.randint(k_start, (batch_size,), 0, state.size - self.horizon + 1)
         oldest = (state.ptr - state.size) % self.rows
-        rows = (oldest + start[None, :] + jnp.arange(self.horizon)[:, None]) % self.rows  # (H, B)
+        offsets = start[None, :] + jnp.arange(self.horizon)[:, None]  # (H, B)
+        rows = (oldest + offsets) % self.rows
 
         def gather(buf: jax.Array) -> jax.Array:
             return buf[rows, env[None, :]]
 
         done = gather(state.done).astype(jnp.float32)
+        # The row after the window's last one may not be written yet (it is the write pointer).
+        has_next = (offsets + 1 < state.size) & (done == 0.0)
         # valid[k] = no episode end among transitions 0 .. k-1 of the window.
         valid = jnp.cumprod(jnp.concatenate([jnp.ones_like(done[:1]), 1.0 - done[:-1]]), axis=0)
         return {
@@ -112,4 +117,6 @@ class ReplayBuffer:
             "reward": gather(state.reward),
             "terminated": gather(state.terminated).astype(jnp.float32),
             "valid": valid,
+            "next_action": state.action[(rows + 1) % self.rows, env[None, :]],
+            "has_next_action": has_next.astype(jnp.float32),
         }
