@@ -3,6 +3,7 @@
     python experiments/train_variants.py small            # -> runs/variant_small
     python experiments/train_variants.py planner-data     # -> runs/variant_planner-data
     python experiments/train_variants.py mixed-data       # -> runs/variant_mixed-data
+    python experiments/train_variants.py mixed-data-256   # -> runs/variant_mixed-data-256
     python experiments/train_variants.py planner-sarsa    # -> runs/variant_planner-sarsa
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
@@ -53,6 +54,18 @@ def mixed_data() -> TrainConfig:
     )
 
 
+def mixed_data_256() -> TrainConfig:
+    """``mixed-data``'s behaviour on the shipped model's own preset (``cpu``, MLP 256): the
+    MLP-128 variants all sit below the shipped model at alpha 0.1, so this compares the data
+    alone."""
+    return dataclasses.replace(
+        preset("cpu"),
+        behaviour="planner",
+        planner=planner_data().planner,
+        planner_envs=4,
+    )
+
+
 def planner_sarsa() -> TrainConfig:
     """``planner-data`` with SARSA targets (td_bootstrap "behaviour"): the TD target bootstraps
     from the action the planner took next, so Q is the planner's value, not the policy's, and
@@ -65,6 +78,7 @@ VARIANTS = {
     "small": small,
     "planner-data": planner_data,
     "mixed-data": mixed_data,
+    "mixed-data-256": mixed_data_256,
     "planner-sarsa": planner_sarsa,
 }
 
