@@ -5,6 +5,7 @@
     python experiments/train_variants.py mixed-data       # -> runs/variant_mixed-data
     python experiments/train_variants.py mixed-data-256   # -> runs/variant_mixed-data-256
     python experiments/train_variants.py planner-sarsa    # -> runs/variant_planner-sarsa
+    python experiments/train_variants.py wide             # -> runs/variant_wide
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
 result on calibration seeds, never on the suites:
@@ -29,6 +30,14 @@ def small() -> TrainConfig:
     return dataclasses.replace(
         base, told=dataclasses.replace(base.told, hidden_dim=128, encoder_dim=128)
     )
+
+
+def wide() -> TrainConfig:
+    """MLPs of 512, the paper preset's width (encoder 256 as there), on the ``cpu`` preset's
+    16 envs and schedule: MLP 128 loses ~9 points to the shipped MLP 256 at alpha 0.1, so width
+    may be what the model lacks."""
+    base = preset("cpu")
+    return dataclasses.replace(base, told=dataclasses.replace(base.told, hidden_dim=512))
 
 
 def planner_data() -> TrainConfig:
@@ -80,6 +89,7 @@ VARIANTS = {
     "mixed-data": mixed_data,
     "mixed-data-256": mixed_data_256,
     "planner-sarsa": planner_sarsa,
+    "wide": wide,
 }
 
 
