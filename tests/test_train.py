@@ -162,6 +162,16 @@ def test_planner_behaviour_acts_with_the_model():
         preset("smoke", planner_envs=2)
 
 
+def test_cli_rejects_a_bad_config_before_training(tmp_path, capsys):
+    from raytold_jax.train.__main__ import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--preset", "smoke", "--run-dir", str(tmp_path), "--planner-envs", "2"])
+    assert exit_info.value.code == 2
+    assert "planner_envs needs behaviour 'planner'" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
 def test_reset_pool_autoresets_like_step_autoreset():
     params = EnvParams(max_steps=3)  # every episode times out at its 3rd step
     n, refills = 4, 2

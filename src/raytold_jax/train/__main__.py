@@ -24,13 +24,25 @@ def main(argv: list[str] | None = None) -> int:
         choices=BEHAVIOURS,
         help="who acts while collecting: the policy prior with noise, or the hybrid planner",
     )
+    parser.add_argument(
+        "--planner-envs",
+        type=int,
+        default=None,
+        help="with --behaviour planner: the planner drives only the first N envs, the noisy "
+        "policy the rest (default: all)",
+    )
     args = parser.parse_args(argv)
     overrides = {}
+    if args.planner_envs is not None:
+        overrides["planner_envs"] = args.planner_envs
     if args.total_steps is not None:
         overrides["total_steps"] = args.total_steps
     if args.seed is not None:
         overrides["seed"] = args.seed
-    cfg = preset(args.preset, behaviour=args.behaviour, **overrides)
+    try:
+        cfg = preset(args.preset, behaviour=args.behaviour, **overrides)
+    except ValueError as err:
+        parser.error(str(err))
     run_dir = args.run_dir or f"runs/{args.preset}"
     print(
         f"preset {args.preset}: {cfg.total_steps} steps x {cfg.n_envs} envs "
