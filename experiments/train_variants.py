@@ -23,56 +23,56 @@ from raytold_jax.planner.config import PlannerConfig
 from raytold_jax.train.config import TrainConfig, preset
 from raytold_jax.train.loop import train
 
+# The hybrid planner that collects training data: RAY-TOLD at alpha 0.1, with K = 128 and M = 2
+# to cut its cost about three-fold against the evaluation planner.
+DATA_PLANNER = PlannerConfig(method="raytold", alpha=0.1, num_samples=128, iterations=2)
+
+
+def _with_width(base: TrainConfig, hidden: int, encoder: int | None = None) -> TrainConfig:
+    """``base`` with MLPs ``hidden`` wide (and the encoder ``encoder`` wide, if given)."""
+    told = dataclasses.replace(base.told, hidden_dim=hidden)
+    if encoder is not None:
+        told = dataclasses.replace(told, encoder_dim=encoder)
+    return dataclasses.replace(base, told=told)
+
+
+def _planner_collects(base: TrainConfig, planner_envs: int | None = None) -> TrainConfig:
+    """``base`` with ``DATA_PLANNER`` driving the first ``planner_envs`` envs (all if None) and
+    the noisy policy the rest."""
+    return dataclasses.replace(
+        base, behaviour="planner", planner=DATA_PLANNER, planner_envs=planner_envs
+    )
+
 
 def small() -> TrainConfig:
     """MLPs of 128 instead of 256 (encoder too): a cheaper terminal value for the planner."""
-    base = preset("cpu")
-    return dataclasses.replace(
-        base, told=dataclasses.replace(base.told, hidden_dim=128, encoder_dim=128)
-    )
+    return _with_width(preset("cpu"), 128, encoder=128)
 
 
 def wide() -> TrainConfig:
     """MLPs of 512, the paper preset's width (encoder 256 as there), on the ``cpu`` preset's
     16 envs and schedule: MLP 128 loses ~9 points to the shipped MLP 256 at alpha 0.1, so width
     may be what the model lacks."""
-    base = preset("cpu")
-    return dataclasses.replace(base, told=dataclasses.replace(base.told, hidden_dim=512))
+    return _with_width(preset("cpu"), 512)
 
 
 def planner_data() -> TrainConfig:
-    """``small``, with the hybrid planner collecting the data instead of the noisy policy
-    (RAY-TOLD, alpha 0.1, at K = 128 and M = 2 to halve its cost, in 8 envs)."""
-    return dataclasses.replace(
-        small(),
-        n_envs=8,
-        behaviour="planner",
-        planner=PlannerConfig(method="raytold", alpha=0.1, num_samples=128, iterations=2),
-    )
+    """``small``, with the hybrid planner collecting all the data, in 8 envs."""
+    return dataclasses.replace(_planner_collects(small()), n_envs=8)
 
 
 def mixed_data() -> TrainConfig:
-    """``small`` with 16 envs, of which the hybrid planner (as in ``planner-data``) drives 4 and
-    the noisy policy the other 12: the value sees the states the planner reaches, and the TD
-    targets' bootstrap actions pi(s') stay among actions the data holds."""
-    return dataclasses.replace(
-        small(),
-        behaviour="planner",
-        planner=planner_data().planner,
-        planner_envs=4,
-    )
+    """``small`` with 16 envs, of which the hybrid planner drives 4 and the noisy policy the
+    other 12: the value sees the states the planner reaches, and the TD targets' bootstrap
+    actions pi(s') stay among actions the data holds."""
+    return _planner_collects(small(), planner_envs=4)
 
 
 def mixed_data_256() -> TrainConfig:
     """``mixed-data``'s behaviour on the shipped model's own preset (``cpu``, MLP 256): the
     MLP-128 variants all sit below the shipped model at alpha 0.1, so this compares the data
     alone."""
-    return dataclasses.replace(
-        preset("cpu"),
-        behaviour="planner",
-        planner=planner_data().planner,
-        planner_envs=4,
-    )
+    return _planner_collects(preset("cpu"), planner_envs=4)
 
 
 def planner_sarsa() -> TrainConfig:
