@@ -16,6 +16,7 @@ from raytold_jax.told import init_agent, init_params, load_params
 from raytold_jax.train import loop
 from raytold_jax.train.checkpoint import (
     ConfigMismatchError,
+    check_config,
     checkpoint_manager,
     restore_checkpoint,
     save_checkpoint,
@@ -107,6 +108,20 @@ def test_smoke_trains_end_to_end_then_resumes(tmp_path, capsys):
     other = dataclasses.replace(cfg, batch_size=8)
     with pytest.raises(ConfigMismatchError, match="batch_size"):
         loop.train(other, tmp_path, progress=False)
+
+
+def test_a_config_written_before_a_field_existed_counts_it_at_its_default():
+    cfg = preset("smoke")
+    stored = json.loads(json.dumps(cfg.to_dict()))
+    del stored["told"]["td_bootstrap"], stored["planner_envs"]
+    check_config(stored, cfg)  # older checkpoints resume under the code that added the fields
+    with pytest.raises(ConfigMismatchError, match="td_bootstrap"):
+        check_config(
+            stored, preset("smoke", told=dataclasses.replace(cfg.told, td_bootstrap="behaviour"))
+        )
+    stored["not_a_field"] = 1
+    with pytest.raises(ConfigMismatchError, match="not_a_field"):
+        check_config(stored, cfg)
 
 
 def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):

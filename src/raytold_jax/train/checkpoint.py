@@ -72,8 +72,14 @@ def _json(data: dict) -> dict:
 
 def check_config(stored: dict, cfg: TrainConfig) -> None:
     """Raise ``ConfigMismatchError`` naming every field (outside ``SCHEDULE_FIELDS``) in which
-    the stored config differs from ``cfg``."""
+    the stored config differs from ``cfg``. A field the stored config lacks (it was written
+    before the field existed) counts as that field's default, which is the behaviour the older
+    code had."""
     current = _json(cfg.to_dict())
+    try:
+        stored = _json(TrainConfig.from_dict(stored).to_dict())
+    except (TypeError, ValueError):  # unknown or invalid fields: report them as they are
+        pass
 
     def diff(a: dict, b: dict, prefix: str) -> list[str]:
         out = []
