@@ -8,6 +8,7 @@ saved (SPEC: buffer-free): a resumed run refills the buffer before it updates ag
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -76,10 +77,9 @@ def check_config(stored: dict, cfg: TrainConfig) -> None:
     before the field existed) counts as that field's default, which is the behaviour the older
     code had."""
     current = _json(cfg.to_dict())
-    try:
+    # Unknown or invalid stored fields: compare the stored dict as it is, so they are reported.
+    with contextlib.suppress(TypeError, ValueError):
         stored = _json(TrainConfig.from_dict(stored).to_dict())
-    except (TypeError, ValueError):  # unknown or invalid fields: report them as they are
-        pass
 
     def diff(a: dict, b: dict, prefix: str) -> list[str]:
         out = []
