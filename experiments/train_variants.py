@@ -6,6 +6,7 @@
     python experiments/train_variants.py mixed-data-256   # -> runs/variant_mixed-data-256
     python experiments/train_variants.py planner-sarsa    # -> runs/variant_planner-sarsa
     python experiments/train_variants.py wide             # -> runs/variant_wide
+    python experiments/train_variants.py utd4             # -> runs/variant_utd4
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
 result on calibration seeds, never on the suites:
@@ -83,6 +84,12 @@ def planner_sarsa() -> TrainConfig:
     return dataclasses.replace(base, told=dataclasses.replace(base.told, td_bootstrap="behaviour"))
 
 
+def utd4() -> TrainConfig:
+    """Four gradient updates per env step, as TD-MPC2 leans on, for 5 000 steps: 20 000 updates
+    (the shipped run has 14 900) on a third of its data, in about the same wall time."""
+    return dataclasses.replace(preset("cpu"), updates_per_step=4, total_steps=5_000)
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -90,6 +97,7 @@ VARIANTS = {
     "mixed-data-256": mixed_data_256,
     "planner-sarsa": planner_sarsa,
     "wide": wide,
+    "utd4": utd4,
 }
 
 
