@@ -85,8 +85,8 @@ def planner_sarsa() -> TrainConfig:
 
 
 def utd4() -> TrainConfig:
-    """Four gradient updates per env step, as TD-MPC2 leans on, for 5 000 steps: 20 000 updates
-    (the shipped run has 14 900) on a third of its data, in about the same wall time."""
+    """Four gradient updates per env step, as TD-MPC2 leans on, for 5 000 steps: 19 600 updates
+    (the shipped run has 14 900) on a third of its data, ~10 min on the 2-core CPU."""
     return dataclasses.replace(preset("cpu"), updates_per_step=4, total_steps=5_000)
 
 

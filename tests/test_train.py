@@ -113,7 +113,7 @@ def test_smoke_trains_end_to_end_then_resumes(tmp_path, capsys):
 def test_a_config_written_before_a_field_existed_counts_it_at_its_default():
     cfg = preset("smoke")
     stored = json.loads(json.dumps(cfg.to_dict()))
-    del stored["told"]["td_bootstrap"], stored["planner_envs"]
+    del stored["told"]["td_bootstrap"], stored["planner_envs"], stored["planner"]
     check_config(stored, cfg)  # older checkpoints resume under the code that added the fields
     with pytest.raises(ConfigMismatchError, match="td_bootstrap"):
         check_config(

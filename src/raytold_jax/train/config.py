@@ -149,7 +149,7 @@ class TrainConfig:
         data = dict(data)
         told = TOLDConfig.from_dict(data.pop("told"))
         env = EnvParams(**data.pop("env"))
-        planner = data.pop("planner")
+        planner = data.pop("planner", None)  # absent from configs written before it existed
         if planner is not None:
             planner = PlannerConfig(
                 **{k: tuple(v) if isinstance(v, list) else v for k, v in planner.items()}
