@@ -7,6 +7,7 @@
     python experiments/train_variants.py planner-sarsa    # -> runs/variant_planner-sarsa
     python experiments/train_variants.py wide             # -> runs/variant_wide
     python experiments/train_variants.py utd4             # -> runs/variant_utd4
+    python experiments/train_variants.py planner-view     # -> runs/variant_planner-view
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
 result on calibration seeds, never on the suites:
@@ -90,6 +91,13 @@ def utd4() -> TrainConfig:
     return dataclasses.replace(preset("cpu"), updates_per_step=4, total_steps=5_000)
 
 
+def planner_view() -> TrainConfig:
+    """Half of each batch's first observations replaced by the planner's view of them from 3 s
+    earlier (``planner_view_fraction`` 0.5): RAY-TOLD computes its terminal value on such views,
+    whose scans miss what the old scan did not see, and which the shipped model never saw."""
+    return dataclasses.replace(preset("cpu"), planner_view_fraction=0.5)
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -98,6 +106,7 @@ VARIANTS = {
     "planner-sarsa": planner_sarsa,
     "wide": wide,
     "utd4": utd4,
+    "planner-view": planner_view,
 }
 
 

@@ -98,3 +98,28 @@ def test_terminated_is_stored_apart_from_timeouts():
     row = np.asarray(batch["obs"][0, :, 3]).astype(int)
     env = np.asarray(batch["obs"][0, :, 0]).astype(int)
     np.testing.assert_array_equal(batch["terminated"][0], terminated[row, env])
+
+
+def test_lookback_fetches_x_t_minus_l_of_the_same_episode_only():
+    lookback = 5
+    buffer = ReplayBuffer(
+        capacity=N_ENVS * 50, n_envs=N_ENVS, obs_dim=8, horizon=H, lookback=lookback
+    )
+    state = _fill(buffer, 200, seed=2)  # wrapped around several times
+    batch = jax.jit(buffer.sample, static_argnums=2)(state, jax.random.key(4), 1024)
+    now, then = np.asarray(batch["obs"][0]), np.asarray(batch["lookback_obs"])
+    has = np.asarray(batch["has_lookback"]) > 0
+    # Where it is given, x_{t-L} is the same env and episode, exactly L steps earlier.
+    np.testing.assert_array_equal(then[has, 0], now[has, 0])
+    np.testing.assert_array_equal(then[has, 1], now[has, 1])
+    np.testing.assert_array_equal(then[has, 2], now[has, 2] - lookback)
+    # It is given exactly where the episode had run for L steps and those rows are written.
+    oldest_step = 200 - 50
+    expected = (now[:, 2] >= lookback) & (now[:, 3] - lookback >= oldest_step)
+    np.testing.assert_array_equal(has, expected)
+    assert 0 < has.sum() < has.size
+
+
+def test_rejects_a_lookback_the_buffer_cannot_hold():
+    with pytest.raises(ValueError, match="lookback"):
+        ReplayBuffer(capacity=N_ENVS * 8, n_envs=N_ENVS, obs_dim=8, horizon=H, lookback=5)

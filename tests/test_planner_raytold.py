@@ -165,3 +165,24 @@ def test_model_only_methods_run_and_vmap(scene, model_params, method):
 def test_raytold_needs_a_model_config():
     with pytest.raises(ValueError, match="model_cfg"):
         make_plan(PlannerConfig(method="raytold", alpha=0.1))
+
+
+def test_policy_anchor_scores_u_pi_itself():
+    cfg = PlannerConfig(
+        method="raytold",
+        alpha=0.25,
+        anchor_samples=False,
+        iterations=1,
+        **{k: v for k, v in SMALL.items() if k != "iterations"},
+    )
+    mean = jnp.full((cfg.horizon, 2), 1.0)
+    u_pi = jnp.full((cfg.horizon, 2), -1.0).at[:, 1].set(-0.2)
+    bounds = jnp.array([3.0, 0.785])
+
+    def closest_to_u_pi(actions):  # all the weight on the sample nearest u_pi
+        return -1e6 * jnp.sum((actions - u_pi) ** 2, axis=(1, 2))
+
+    args = (mean, u_pi, jnp.zeros((0, cfg.horizon, 2)), closest_to_u_pi, jax.random.PRNGKey(0))
+    anchored = optimise(*args, cfg.replace(policy_anchor=True), bounds)
+    np.testing.assert_allclose(anchored, u_pi, atol=1e-6)
+    assert not np.allclose(optimise(*args, cfg, bounds), u_pi, atol=1e-2)

@@ -216,3 +216,36 @@ def test_reset_pool_autoresets_like_step_autoreset():
     # terminal_obs is where the episode got to: 3 steps from the start at zero throttle.
     assert bool(jnp.all(terminal[:, 0] == obs0[:, 0]))
     assert (int(taken), int(filled)) == (4, 2)  # two slots refilled per step
+
+
+def test_planner_views_are_the_planners_terminal_observations():
+    """planner_view_fraction: the replaced first observations are exactly what RAY-TOLD builds
+    at a rollout's end (terminal_observations) from the scan L steps earlier."""
+    from raytold_jax.planner import hypotheses_from_observation, terminal_observations
+
+    steps = 6
+    cfg = preset("smoke", planner_view_fraction=1.0, planner_view_steps=steps)
+    trainer = loop.make_train(cfg)
+    assert trainer.buffer.lookback == steps
+    keys = jax.random.split(jax.random.key(0), 2 * 4)
+    obs, _ = jax.vmap(reset, in_axes=(0, None))(keys, cfg.env)
+    then, now = obs[:4], obs[4:]
+    window = jnp.broadcast_to(now, (cfg.told.horizon + 1,) + now.shape)
+    batch = {"obs": window, "lookback_obs": then, "has_lookback": jnp.array([1.0, 1.0, 0.0, 1.0])}
+    viewed, used = jax.jit(trainer.with_planner_views)(batch, jax.random.key(1))
+    assert "lookback_obs" not in viewed and float(used) == 0.75
+    planner = PlannerConfig(method="raytold", horizon=steps)
+    for i in (0, 1, 3):
+        goal = then[i, :2] + then[i, 4:6]
+        hypotheses = hypotheses_from_observation(then[i], cfg.env)
+        expected = terminal_observations(now[i, None, :4], goal, hypotheses, planner, cfg.env)[0]
+        np.testing.assert_allclose(viewed["obs"][0, i], expected, rtol=1e-5, atol=1e-4)
+        assert not np.allclose(viewed["obs"][0, i], now[i])
+    # No x_{t-L}: the real observation stays; the rest of the window is never touched.
+    np.testing.assert_array_equal(viewed["obs"][0, 2], now[2])
+    np.testing.assert_array_equal(viewed["obs"][1:], window[1:])
+    with pytest.raises(ValueError, match="planner_view_fraction"):
+        preset("smoke", planner_view_fraction=1.5)
+    with pytest.raises(ValueError, match="buffer_capacity"):
+        preset("smoke", planner_view_fraction=0.5, planner_view_steps=200)
+    assert loop.make_train(preset("smoke")).buffer.lookback == 0

@@ -37,6 +37,9 @@ class PlannerConfig:
       noise_correlation: beta of AR(1) noise over the horizon, eps_t = beta eps_{t-1} +
         sqrt(1 - beta^2) eta_t (same per-step variance); 0 is the paper's white noise. Correlated
         noise turns into whole arcs instead of a jitter that averages out over 3 s.
+      policy_anchor: make the first of the floor(alpha K) policy samples u^pi itself, noise-free,
+        so the policy's own plan is always scored exactly (the policy counterpart of the mean
+        anchor). No effect when alpha K < 1.
     """
 
     method: str = "mppi"
@@ -53,6 +56,7 @@ class PlannerConfig:
     inflation_rate: float = 0.0
     anchor_samples: bool = True
     noise_correlation: float = 0.8
+    policy_anchor: bool = False
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from raytold_jax.env.lidar import beam_angles
-from raytold_jax.env.observation import split_observation
+from raytold_jax.env.lidar import beam_angles, cast_rays
+from raytold_jax.env.observation import build_observation, split_observation
 from raytold_jax.env.types import EnvParams
 
 
@@ -54,3 +54,31 @@ def min_clearance(
     dy = positions[:, None, 1] - centres[None, :, 1]
     dist = jnp.sqrt(dx * dx + dy * dy) - radius
     return jnp.min(jnp.where(valid[None, :], dist, jnp.inf), axis=-1)
+
+
+def predicted_observation(
+    ego: jax.Array,
+    goal: jax.Array,
+    hypotheses: Hypotheses,
+    t_ahead: float | jax.Array,
+    params: EnvParams,
+) -> jax.Array:
+    """The observation (obs_size,) the planner expects at ``ego`` (4,) ``t_ahead`` s after the
+    scan behind ``hypotheses``: a scan cast from ``ego`` at the hypotheses predicted that far
+    (true radius: the layout and statistics the encoder saw), with goal ``goal`` (2,).
+
+    RAY-TOLD's terminal observation x_{k,H} (SPEC §2) is this at each rollout's end, t_ahead = H
+    dt; training can show the model the same view of its own data (``TrainConfig``'s
+    ``planner_view_fraction``).
+    """
+    ranges, hit_velocities = cast_rays(
+        ego[:2],
+        ego[2],
+        hypotheses.at(t_ahead),
+        hypotheses.velocities,
+        hypotheses.valid,
+        params.obstacle_radius,
+        params.n_beams,
+        params.lidar_range,
+    )
+    return build_observation(ego, goal, ranges, hit_velocities)

@@ -11,12 +11,15 @@ from flax import struct
 
 from raytold_jax.env.dynamics import bicycle_step, sanitize_action
 from raytold_jax.env.environment import out_of_bounds
-from raytold_jax.env.lidar import cast_rays
-from raytold_jax.env.observation import build_observation
 from raytold_jax.env.reward import reward_terms, total_reward
 from raytold_jax.env.types import EnvParams
 from raytold_jax.planner.config import NUM_ANCHORS, PlannerConfig
-from raytold_jax.planner.hypotheses import Hypotheses, hypotheses_from_observation, min_clearance
+from raytold_jax.planner.hypotheses import (
+    Hypotheses,
+    hypotheses_from_observation,
+    min_clearance,
+    predicted_observation,
+)
 
 
 @struct.dataclass
@@ -152,24 +155,12 @@ def terminal_observations(
     cfg: PlannerConfig,
     params: EnvParams,
 ) -> jax.Array:
-    """x_{k,H} (K, obs_size): each rollout's end state with a scan cast there against the
-    hypotheses predicted to t + H (true radius: the layout and statistics the encoder saw)."""
-    centres = hypotheses.at(cfg.horizon * params.dt)
-
-    def one(ego):
-        ranges, hit_velocities = cast_rays(
-            ego[:2],
-            ego[2],
-            centres,
-            hypotheses.velocities,
-            hypotheses.valid,
-            params.obstacle_radius,
-            params.n_beams,
-            params.lidar_range,
-        )
-        return build_observation(ego, goal, ranges, hit_velocities)
-
-    return jax.vmap(one)(final_ego)
+    """x_{k,H} (K, obs_size): each rollout's end state (K, 4) with a scan cast there against the
+    hypotheses predicted to t + H (``predicted_observation``)."""
+    t_ahead = cfg.horizon * params.dt
+    return jax.vmap(lambda ego: predicted_observation(ego, goal, hypotheses, t_ahead, params))(
+        final_ego
+    )
 
 
 def mppi_weights(returns: jax.Array, temperature: float) -> jax.Array:
@@ -202,6 +193,8 @@ def optimise(
         noise = noise_std * correlated_noise(
             iter_key, cfg.num_samples, cfg.horizon, cfg.noise_correlation
         )
+        if cfg.policy_anchor and cfg.num_policy_samples > 0:
+            noise = noise.at[0].set(0.0)
         actions = jnp.clip(jnp.where(around_policy, u_pi, mean) + noise, -bounds, bounds)
         if cfg.anchor_samples:
             fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])

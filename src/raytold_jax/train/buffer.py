@@ -5,7 +5,8 @@ Storage is time-major per env: row r holds the n_envs transitions written by the
 A sampled window is H consecutive transitions of one env column, oldest-first inside the rows
 written so far (it never runs across the write pointer, so it wraps correctly at capacity). A
 window may run past the end of an episode: ``valid`` masks every transition after the first
-``done`` in it, so no loss ever mixes two episodes.
+``done`` in it, so no loss ever mixes two episodes. With ``lookback`` L > 0 a sample also
+carries the observation L steps before its window's start, where that lies in the same episode.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ class ReplayBuffer:
     """Pure ``init / add / sample`` over a ``BufferState``.
 
     ``capacity`` is in transitions and is rounded down to a multiple of ``n_envs``; ``horizon``
-    is H, the number of transitions per sampled window (H + 1 observations).
+    is H, the number of transitions per sampled window (H + 1 observations); ``lookback`` is
+    how many steps before a window's start ``sample`` also fetches the observation (0: none).
     """
 
     capacity: int
@@ -44,16 +46,19 @@ class ReplayBuffer:
     obs_dim: int
     horizon: int
     action_dim: int = 2
+    lookback: int = 0
 
     def __post_init__(self) -> None:
         for name in ("capacity", "n_envs", "obs_dim", "horizon", "action_dim"):
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"ReplayBuffer.{name} must be a positive int, got {value!r}")
-        if self.rows < self.horizon:
+        if not isinstance(self.lookback, int) or self.lookback < 0:
+            raise ValueError(f"ReplayBuffer.lookback must be an int >= 0, got {self.lookback!r}")
+        if self.rows < self.horizon + self.lookback:
             raise ValueError(
-                f"ReplayBuffer.capacity ({self.capacity}) must hold at least horizon "
-                f"({self.horizon}) rows of n_envs ({self.n_envs}) transitions"
+                f"ReplayBuffer.capacity ({self.capacity}) must hold at least horizon + lookback "
+                f"({self.horizon} + {self.lookback}) rows of n_envs ({self.n_envs}) transitions"
             )
 
     @property
@@ -92,6 +97,8 @@ class ReplayBuffer:
         obs (H + 1, B, obs_dim), action (H, B, 2), reward / terminated / valid (H, B) float32,
         and next_action (H, B, 2): the action taken right after each transition, with
         has_next_action (H, B) float32, 1 where that action is stored and in the same episode.
+        With ``lookback`` L: lookback_obs (B, obs_dim), x_{t-L} for a window starting at x_t, and
+        has_lookback (B,) float32, 1 where that row is written and no episode ended in between.
 
         Needs ``size >= H`` rows (the training loop's seed phase guarantees it).
         """
@@ -111,7 +118,7 @@ class ReplayBuffer:
         has_next = (offsets + 1 < state.size) & (done == 0.0)
         # valid[k] = no episode end among transitions 0 .. k-1 of the window.
         valid = jnp.cumprod(jnp.concatenate([jnp.ones_like(done[:1]), 1.0 - done[:-1]]), axis=0)
-        return {
+        sample = {
             "obs": jnp.concatenate([state.obs[rows[:1], env[None, :]], gather(state.next_obs)]),
             "action": gather(state.action),
             "reward": gather(state.reward),
@@ -120,3 +127,10 @@ class ReplayBuffer:
             "next_action": state.action[(rows + 1) % self.rows, env[None, :]],
             "has_next_action": has_next.astype(jnp.float32),
         }
+        if self.lookback:
+            back = start - self.lookback  # logical row of x_{t-L}; < 0 is not written (yet)
+            between = (oldest + back[None, :] + jnp.arange(self.lookback)[:, None]) % self.rows
+            crossed = jnp.any(state.done[between, env[None, :]], axis=0)
+            sample["lookback_obs"] = state.obs[(oldest + back) % self.rows, env]
+            sample["has_lookback"] = ((back >= 0) & ~crossed).astype(jnp.float32)
+        return sample

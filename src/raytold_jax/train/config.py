@@ -40,6 +40,14 @@ class TrainConfig:
     explore_std: float = 0.1
     planner: PlannerConfig | None = None
     planner_envs: int | None = None
+    # Fraction of each batch whose first observation x_t is replaced by the view RAY-TOLD's
+    # terminal value gets of it: the scan of x_{t-L}, L = ``planner_view_steps``, turned into
+    # hypotheses and recast from the ego at t (``planner.hypotheses.predicted_observation``,
+    # the very function that builds x_{k,H}). That view misses what the old scan did not see,
+    # so Phi is otherwise computed on observations unlike any the encoder trained on. The
+    # targets stay the real ones, so the model learns what such a view is worth. 0: real only.
+    planner_view_fraction: float = 0.0
+    planner_view_steps: int = 30  # L: the horizon H of the planner that will use the model
     # Fresh episodes generated per step for the reset pool (``train.envs``): a reset costs ~80
     # env steps, so finished episodes draw from a pool refilled at this rate instead.
     resets_per_step: int = 16
@@ -55,6 +63,7 @@ class TrainConfig:
             "total_steps",
             "seed_steps",
             "updates_per_step",
+            "planner_view_steps",
             "resets_per_step",
             "log_every",
             "ckpt_every",
@@ -92,10 +101,20 @@ class TrainConfig:
                 )
         if not (math.isfinite(self.explore_std) and self.explore_std >= 0):
             raise ValueError(f"TrainConfig.explore_std must be >= 0, got {self.explore_std!r}")
-        if self.buffer_capacity // self.n_envs < max(self.told.horizon, self.seed_steps):
+        if not (
+            isinstance(self.planner_view_fraction, int | float)
+            and 0.0 <= self.planner_view_fraction <= 1.0
+        ):
             raise ValueError(
-                "TrainConfig.buffer_capacity must hold seed_steps and horizon rows of n_envs "
-                f"transitions, got {self.buffer_capacity} for {self.n_envs} envs"
+                "TrainConfig.planner_view_fraction must be in [0, 1], got "
+                f"{self.planner_view_fraction!r}"
+            )
+        rows_needed = max(self.told.horizon + self.lookback, self.seed_steps)
+        if self.buffer_capacity // self.n_envs < rows_needed:
+            raise ValueError(
+                "TrainConfig.buffer_capacity must hold seed_steps and told.horizon (+ "
+                f"planner_view_steps with planner views) rows of n_envs transitions: "
+                f"{rows_needed} rows, got {self.buffer_capacity} for {self.n_envs} envs"
             )
         if self.seed_steps < self.told.horizon:
             raise ValueError(
@@ -132,6 +151,11 @@ class TrainConfig:
         if self.behaviour != "planner":
             return 0
         return self.n_envs if self.planner_envs is None else self.planner_envs
+
+    @property
+    def lookback(self) -> int:
+        """Steps before a sampled window the buffer must reach back (0 without planner views)."""
+        return self.planner_view_steps if self.planner_view_fraction > 0 else 0
 
     @property
     def env_steps(self) -> int:

@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from raytold_jax.env import EnvState
 from raytold_jax.planner import PlanState, init_plan_state, make_plan, observe
+from raytold_jax.planner.hypotheses import hypotheses_from_observation, predicted_observation
 from raytold_jax.told.agent import AgentState, init_agent, update
 from raytold_jax.told.networks import denormalize_action, encode, policy_sample
 from raytold_jax.train.buffer import BufferState, ReplayBuffer
@@ -118,6 +119,28 @@ class Trainer:
             action = action.at[:n_planner].set(planned)
         return action, plan_state
 
+    def with_planner_views(self, batch: dict, key: jax.Array) -> tuple[dict, jax.Array]:
+        """``batch`` with x_t replaced, in a ``planner_view_fraction`` of the windows that have
+        an x_{t-L} of the same episode, by the planner's view of x_t from x_{t-L} (see
+        ``TrainConfig.planner_view_fraction``). Returns the batch (without the lookback keys)
+        and the fraction of windows replaced."""
+        cfg = self.cfg
+        batch = dict(batch)
+        then, has_then = batch.pop("lookback_obs"), batch.pop("has_lookback")
+        now = batch["obs"][0]
+
+        def view(then: jax.Array, now: jax.Array) -> jax.Array:
+            goal = then[:2] + then[4:6]
+            hypotheses = hypotheses_from_observation(then, cfg.env)
+            t_ahead = cfg.planner_view_steps * cfg.env.dt
+            return predicted_observation(now[:4], goal, hypotheses, t_ahead, cfg.env)
+
+        chosen = jax.random.uniform(key, has_then.shape) < cfg.planner_view_fraction
+        use = chosen & (has_then > 0)
+        first = jnp.where(use[:, None], jax.vmap(view)(then, now), now)
+        batch["obs"] = batch["obs"].at[0].set(first)
+        return batch, jnp.mean(use.astype(jnp.float32))
+
     def step(self, carry: Carry, random_actions: jax.Array, learn: jax.Array) -> tuple[Carry, dict]:
         cfg = self.cfg
         key, k_act, k_env, k_updates = jax.random.split(carry.key, 4)
@@ -141,9 +164,13 @@ class Trainer:
         )
 
         def one_update(agent: AgentState, k: jax.Array) -> tuple[AgentState, dict]:
-            k_sample, k_update = jax.random.split(k)
+            k_sample, k_update, k_view = jax.random.split(k, 3)
             batch = self.buffer.sample(buffer, k_sample, cfg.batch_size)
-            return update(agent, batch, k_update)
+            if not cfg.lookback:
+                return update(agent, batch, k_update)
+            batch, viewed = self.with_planner_views(batch, k_view)
+            agent, metrics = update(agent, batch, k_update)
+            return agent, {**metrics, "planner_view_used": viewed}
 
         def learn_fn(agent: AgentState) -> tuple[AgentState, dict]:
             agent, losses = jax.lax.scan(
@@ -194,7 +221,9 @@ class Trainer:
 
 def make_train(cfg: TrainConfig) -> Trainer:
     """The ``Trainer`` of ``cfg`` (its functions are pure; jit them, donating the carry)."""
-    buffer = ReplayBuffer(cfg.buffer_capacity, cfg.n_envs, cfg.told.obs_dim, cfg.told.horizon)
+    buffer = ReplayBuffer(
+        cfg.buffer_capacity, cfg.n_envs, cfg.told.obs_dim, cfg.told.horizon, lookback=cfg.lookback
+    )
     return Trainer(cfg, buffer)
 
 

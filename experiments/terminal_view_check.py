@@ -1,0 +1,93 @@
+"""Does the value see at a rollout's end what it was trained on? Compare Phi on the real
+x_{t+H} with Phi on the planner's view of it: the scan of x_t turned into hypotheses and recast
+from the ego's true state at t+H (``predicted_observation``, what RAY-TOLD's terminal value is
+computed on), along closed-loop RAY-TOLD episodes on calibration seeds (never the suites).
+
+    python experiments/terminal_view_check.py --ckpt checkpoints/raytold_cpu \\
+        --out results/calibration/seeds_100000-100200/shipped/terminal_view_check.json
+
+Both are compared with the discounted return the planner collected from t+H on (episodes that
+ended before the time limit only, as in ``value_check.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from value_check import discounted_returns
+
+from raytold_jax.env import EnvParams, split_observation
+from raytold_jax.evaluate.cli import build_method
+from raytold_jax.evaluate.runner import closed_loop_trace
+from raytold_jax.evaluate.suites import CALIBRATION_START, parse_seeds
+from raytold_jax.planner.hypotheses import hypotheses_from_observation, predicted_observation
+from raytold_jax.planner.latent import terminal_value
+
+
+def scan_stats(obs: np.ndarray, params: EnvParams) -> dict[str, float]:
+    """Mean nearest range (m) and share of beams that hit something, over observations (N, 186)."""
+    ranges = np.asarray(split_observation(jnp.asarray(obs), params.n_beams)["ranges"])
+    return {
+        "nearest_range_m": float(ranges.min(axis=1).mean()),
+        "beams_hit": float((ranges < params.lidar_range).mean()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", default=f"{CALIBRATION_START}:{CALIBRATION_START + 32}")
+    parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
+    parser.add_argument("--ckpt", default=None)
+    parser.add_argument("--out", default="docs/terminal_view_check.json")
+    args = parser.parse_args()
+    seeds = parse_seeds(None, args.seeds)
+    if min(seeds) < CALIBRATION_START:
+        raise SystemExit(f"terminal_view_check: use calibration seeds (>= {CALIBRATION_START})")
+    env_params = EnvParams()
+    method = build_method("raytold", args.alpha, args.ckpt)
+    horizon, gamma = method.config.horizon, method.config.gamma
+    trace = closed_loop_trace(method.plan, method.params, seeds, env_params, horizon)
+    live, obs = trace["live"], trace["obs"]
+    ended = (live & trace["terminated"]).any(axis=0)
+    returns = discounted_returns(trace["reward"], live, gamma)
+    t_idx, n_idx = np.nonzero(live[horizon:] & ended[None, :])
+    then, real = obs[t_idx, n_idx], obs[t_idx + horizon, n_idx]
+
+    def view(then: jax.Array, now: jax.Array) -> jax.Array:
+        hypotheses = hypotheses_from_observation(then, env_params)
+        goal = then[:2] + then[4:6]
+        return predicted_observation(now[:4], goal, hypotheses, horizon * env_params.dt, env_params)
+
+    viewed = np.asarray(jax.jit(jax.vmap(view))(jnp.asarray(then), jnp.asarray(real)))
+    value = jax.jit(lambda o: terminal_value(method.params, o, method.model_cfg))
+    phi_real, phi_view = np.asarray(value(jnp.asarray(real))), np.asarray(value(viewed))
+    realised = returns[t_idx + horizon, n_idx]
+    summary = {
+        "seeds": args.seeds,
+        "ckpt": method.ckpt,
+        "planner": method.label,
+        "states": len(t_idx),
+        "phi_real_mean": float(phi_real.mean()),
+        "phi_view_mean": float(phi_view.mean()),
+        "phi_real_vs_view_pearson": float(np.corrcoef(phi_real, phi_view)[0, 1]),
+        "phi_mean_abs_difference": float(np.abs(phi_real - phi_view).mean()),
+        "return_mean": float(realised.mean()),
+        "pearson_real_vs_return": float(np.corrcoef(phi_real, realised)[0, 1]),
+        "pearson_view_vs_return": float(np.corrcoef(phi_view, realised)[0, 1]),
+        "scan_real": scan_stats(real, env_params),
+        "scan_view": scan_stats(viewed, env_params),
+    }
+    print(json.dumps(summary, indent=2))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
