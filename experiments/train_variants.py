@@ -8,6 +8,7 @@
     python experiments/train_variants.py wide             # -> runs/variant_wide
     python experiments/train_variants.py utd4             # -> runs/variant_utd4
     python experiments/train_variants.py planner-view     # -> runs/variant_planner-view
+    python experiments/train_variants.py planner-view-value  # -> runs/variant_planner-view-value
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
 result on calibration seeds, never on the suites:
@@ -98,6 +99,16 @@ def planner_view() -> TrainConfig:
     return dataclasses.replace(preset("cpu"), planner_view_fraction=0.5)
 
 
+def planner_view_value() -> TrainConfig:
+    """The views train the value only: every window stays real, and each one that has an
+    x_{t-L} also gets Q at its view fitted to its first TD target (``planner_view_value_only``,
+    fraction 1). With the views in every loss (``planner-view``) the policy prior collapsed
+    (training success ~1%)."""
+    return dataclasses.replace(
+        preset("cpu"), planner_view_fraction=1.0, planner_view_value_only=True
+    )
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -107,6 +118,7 @@ VARIANTS = {
     "wide": wide,
     "utd4": utd4,
     "planner-view": planner_view,
+    "planner-view-value": planner_view_value,
 }
 
 

@@ -193,3 +193,28 @@ def test_update_overfits_a_fixed_small_batch(env_obs):
     assert last["value_loss"] < first["value_loss"] / 5, (first, last)
     assert last["consistency_loss"] < first["consistency_loss"] / 2, (first, last)
     assert int(agent.updates) == 150
+
+
+def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
+    """``view_obs``: weight 0 leaves every loss as without it; weight 1 adds a positive term
+    to the value loss alone (consistency, reward and policy losses are unchanged)."""
+    h, b = TINY.horizon, 8
+    batch = {
+        "obs": jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)]),
+        "action": jax.random.uniform(jax.random.key(2), (h, b, 2), minval=-1.0, maxval=1.0) * BOUND,
+        "reward": jnp.linspace(-100.0, 300.0, h * b).reshape(h, b),
+        "terminated": jnp.zeros((h, b)),
+        "valid": jnp.ones((h, b)),
+    }
+    views = env_obs[::-1]
+    agent = init_agent(jax.random.key(0), TINY)
+    run = jax.jit(lambda batch: update(agent, batch, jax.random.key(3))[1])
+    plain = run(batch)
+    unweighted = run({**batch, "view_obs": views, "view_weight": jnp.zeros(b)})
+    weighted = run({**batch, "view_obs": views, "view_weight": jnp.ones(b)})
+    for name in ("consistency_loss", "reward_loss", "value_loss", "policy_loss"):
+        np.testing.assert_allclose(unweighted[name], plain[name], rtol=1e-6)
+    for name in ("consistency_loss", "reward_loss"):
+        np.testing.assert_allclose(weighted[name], plain[name], rtol=1e-6)
+    extra = float(weighted["value_loss"] - plain["value_loss"])
+    assert np.isfinite(extra) and extra > 0

@@ -244,6 +244,13 @@ def test_planner_views_are_the_planners_terminal_observations():
     # No x_{t-L}: the real observation stays; the rest of the window is never touched.
     np.testing.assert_array_equal(viewed["obs"][0, 2], now[2])
     np.testing.assert_array_equal(viewed["obs"][1:], window[1:])
+    # planner_view_value_only: the same views ride beside the real window instead.
+    beside = loop.make_train(dataclasses.replace(cfg, planner_view_value_only=True))
+    kept, _ = jax.jit(beside.with_planner_views)(batch, jax.random.key(1))
+    np.testing.assert_array_equal(kept["obs"], window)
+    rows = np.array([0, 1, 3])
+    np.testing.assert_array_equal(kept["view_obs"][rows], viewed["obs"][0, rows])
+    np.testing.assert_array_equal(kept["view_weight"], [1.0, 1.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="planner_view_fraction"):
         preset("smoke", planner_view_fraction=1.5)
     with pytest.raises(ValueError, match="buffer_capacity"):

@@ -14,6 +14,10 @@ Batch layout (time-major, H = cfg.horizon, B = batch size), as ``train.buffer`` 
     next_action (H, B, 2)        the action taken after transition k, and has_next_action (H, B)
                                  where it exists: read only when ``cfg.td_bootstrap`` is
                                  "behaviour"
+    view_obs    (B, 186)         optional: another observation of x_t's situation (the planner's
+                                 view of it, ``train.loop``), and view_weight (B,) float where it
+                                 exists; the value loss also fits Q(h(view), a_t) to the window's
+                                 first TD target there, and no other loss sees it
 """
 
 from __future__ import annotations
@@ -154,6 +158,14 @@ def _model_loss(
     q_ce = soft_cross_entropy(q_logits_n(p["q"], zs[:-1], a_n, cfg), targets[None], cfg)
     reward_loss = _weighted(reward_ce, valid, cfg.rho)
     value_loss = _weighted(jnp.mean(q_ce, axis=0), valid, cfg.rho)
+    if "view_obs" in batch:
+        z_view = encode(p, batch["view_obs"], cfg)
+        view_q = q_logits_n(p["q"], z_view, a_n[0], cfg)
+        view_ce = jnp.mean(soft_cross_entropy(view_q, targets[0], cfg), axis=0)  # (B,)
+        weight = batch["view_weight"] * valid[0]
+        # Weighted as step 0 of the window is (rho^0 / H): views are more samples of that step.
+        view_mean = jnp.sum(view_ce * weight) / jnp.maximum(jnp.sum(weight), 1.0)
+        value_loss = value_loss + view_mean / valid.shape[0]
     total = (
         cfg.consistency_coef * consistency
         + cfg.reward_coef * reward_loss

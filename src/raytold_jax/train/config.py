@@ -48,6 +48,10 @@ class TrainConfig:
     # targets stay the real ones, so the model learns what such a view is worth. 0: real only.
     planner_view_fraction: float = 0.0
     planner_view_steps: int = 30  # L: the horizon H of the planner that will use the model
+    # True: the windows stay real and each view is an extra input of the value loss alone (Q at
+    # the view, fitted to its window's first TD target); False: the view replaces x_t for every
+    # loss (consistency, reward, value and policy).
+    planner_view_value_only: bool = False
     # Fresh episodes generated per step for the reset pool (``train.envs``): a reset costs ~80
     # env steps, so finished episodes draw from a pool refilled at this rate instead.
     resets_per_step: int = 16

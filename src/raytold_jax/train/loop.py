@@ -120,10 +120,11 @@ class Trainer:
         return action, plan_state
 
     def with_planner_views(self, batch: dict, key: jax.Array) -> tuple[dict, jax.Array]:
-        """``batch`` with x_t replaced, in a ``planner_view_fraction`` of the windows that have
-        an x_{t-L} of the same episode, by the planner's view of x_t from x_{t-L} (see
-        ``TrainConfig.planner_view_fraction``). Returns the batch (without the lookback keys)
-        and the fraction of windows replaced."""
+        """``batch`` with the planner's view of x_t from x_{t-L} (see
+        ``TrainConfig.planner_view_fraction``) in a ``planner_view_fraction`` of the windows
+        that have an x_{t-L} of the same episode: in place of x_t, or with
+        ``planner_view_value_only`` as ``view_obs`` / ``view_weight`` beside it. Returns the batch
+        (without the lookback keys) and the fraction of windows given a view."""
         cfg = self.cfg
         batch = dict(batch)
         then, has_then = batch.pop("lookback_obs"), batch.pop("has_lookback")
@@ -137,8 +138,11 @@ class Trainer:
 
         chosen = jax.random.uniform(key, has_then.shape) < cfg.planner_view_fraction
         use = chosen & (has_then > 0)
-        first = jnp.where(use[:, None], jax.vmap(view)(then, now), now)
-        batch["obs"] = batch["obs"].at[0].set(first)
+        views = jax.vmap(view)(then, now)
+        if cfg.planner_view_value_only:
+            batch["view_obs"], batch["view_weight"] = views, use.astype(jnp.float32)
+        else:
+            batch["obs"] = batch["obs"].at[0].set(jnp.where(use[:, None], views, now))
         return batch, jnp.mean(use.astype(jnp.float32))
 
     def step(self, carry: Carry, random_actions: jax.Array, learn: jax.Array) -> tuple[Carry, dict]:
@@ -164,11 +168,12 @@ class Trainer:
         )
 
         def one_update(agent: AgentState, k: jax.Array) -> tuple[AgentState, dict]:
-            k_sample, k_update, k_view = jax.random.split(k, 3)
+            k_sample, k_update = jax.random.split(k)
             batch = self.buffer.sample(buffer, k_sample, cfg.batch_size)
             if not cfg.lookback:
                 return update(agent, batch, k_update)
-            batch, viewed = self.with_planner_views(batch, k_view)
+            # fold_in: the keys above stay those of a run without views.
+            batch, viewed = self.with_planner_views(batch, jax.random.fold_in(k_sample, 1))
             agent, metrics = update(agent, batch, k_update)
             return agent, {**metrics, "planner_view_used": viewed}
 
