@@ -186,3 +186,7 @@ def test_policy_anchor_scores_u_pi_itself():
     anchored = optimise(*args, cfg.replace(policy_anchor=True), bounds)
     np.testing.assert_allclose(anchored, u_pi, atol=1e-6)
     assert not np.allclose(optimise(*args, cfg, bounds), u_pi, atol=1e-2)
+    # Only the first policy sample is noise-free: all the weight on the second gives a noisy one.
+    second = (mean, u_pi, args[2], lambda a: jnp.where(jnp.arange(a.shape[0]) == 1, 0.0, -1e9))
+    noisy = optimise(*second, jax.random.PRNGKey(0), cfg.replace(policy_anchor=True), bounds)
+    assert not np.allclose(noisy, u_pi, atol=1e-2)

@@ -23,7 +23,7 @@ from raytold_jax.told import (
     td_target,
     update,
 )
-from raytold_jax.told.math import logits_to_value
+from raytold_jax.told.math import logits_to_value, soft_cross_entropy
 from raytold_jax.told.networks import normalize_action, q_logits_n, select_heads
 from raytold_jax.told.normalize import feature_dim, normalize_observation
 
@@ -196,8 +196,9 @@ def test_update_overfits_a_fixed_small_batch(env_obs):
 
 
 def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
-    """``view_obs``: weight 0 leaves every loss as without it; weight 1 adds a positive term
-    to the value loss alone (consistency, reward and policy losses are unchanged)."""
+    """``view_obs``: weight 0 leaves every loss as without it; weight 1 adds to the value loss
+    exactly the views' mean Q cross-entropy against the first TD targets, divided by H (step
+    0's weight), and leaves the consistency and reward losses as they are."""
     h, b = TINY.horizon, 8
     batch = {
         "obs": jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)]),
@@ -208,7 +209,8 @@ def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
     }
     views = env_obs[::-1]
     agent = init_agent(jax.random.key(0), TINY)
-    run = jax.jit(lambda batch: update(agent, batch, jax.random.key(3))[1])
+    key = jax.random.key(3)
+    run = jax.jit(lambda batch: update(agent, batch, key)[1])
     plain = run(batch)
     unweighted = run({**batch, "view_obs": views, "view_weight": jnp.zeros(b)})
     weighted = run({**batch, "view_obs": views, "view_weight": jnp.ones(b)})
@@ -216,5 +218,14 @@ def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
         np.testing.assert_allclose(unweighted[name], plain[name], rtol=1e-6)
     for name in ("consistency_loss", "reward_loss"):
         np.testing.assert_allclose(weighted[name], plain[name], rtol=1e-6)
-    extra = float(weighted["value_loss"] - plain["value_loss"])
-    assert np.isfinite(extra) and extra > 0
+    # The expected extra term, from the public pieces (update's model-loss key is its first split).
+    params = agent.params
+    k_model, _ = jax.random.split(key)
+    next_z = encode(params, batch["obs"][1:], TINY)
+    targets = td_target(params, next_z, batch["reward"], batch["terminated"], k_model, TINY)
+    logits = q_logits_n(
+        params["q"], encode(params, views, TINY), normalize_action(batch["action"][0], TINY), TINY
+    )
+    view_ce = jnp.mean(soft_cross_entropy(logits, targets[0], TINY))
+    extra = weighted["value_loss"] - plain["value_loss"]
+    np.testing.assert_allclose(extra, view_ce / h, rtol=1e-4)

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from raytold_jax.env import EnvParams, reset
+from raytold_jax.env import EnvParams, reset, step
 from raytold_jax.planner import PlannerConfig, init_plan_state
 from raytold_jax.told import init_agent, init_params, load_params
 from raytold_jax.train import loop
@@ -227,9 +227,16 @@ def test_planner_views_are_the_planners_terminal_observations():
     cfg = preset("smoke", planner_view_fraction=1.0, planner_view_steps=steps)
     trainer = loop.make_train(cfg)
     assert trainer.buffer.lookback == steps
-    keys = jax.random.split(jax.random.key(0), 2 * 4)
-    obs, _ = jax.vmap(reset, in_axes=(0, None))(keys, cfg.env)
-    then, now = obs[:4], obs[4:]
+    # x_t a few steps after x_{t-L}, so that the two differ in ego state (the view must use the
+    # ego at t and the hypotheses and goal of x_{t-L}).
+    then, state = jax.vmap(reset, in_axes=(0, None))(
+        jax.random.split(jax.random.key(0), 4), cfg.env
+    )
+    drive = jax.vmap(step, in_axes=(0, 0, None, None))
+    for i in range(4):
+        keys = jax.random.split(jax.random.key(10 + i), 4)
+        now, state, *_ = drive(keys, state, jnp.array([3.0, 0.3]), cfg.env)
+    assert not np.allclose(now[:, :4], then[:, :4])
     window = jnp.broadcast_to(now, (cfg.told.horizon + 1,) + now.shape)
     batch = {"obs": window, "lookback_obs": then, "has_lookback": jnp.array([1.0, 1.0, 0.0, 1.0])}
     viewed, used = jax.jit(trainer.with_planner_views)(batch, jax.random.key(1))

@@ -17,7 +17,8 @@ Batch layout (time-major, H = cfg.horizon, B = batch size), as ``train.buffer`` 
     view_obs    (B, 186)         optional: another observation of x_t's situation (the planner's
                                  view of it, ``train.loop``), and view_weight (B,) float where it
                                  exists; the value loss also fits Q(h(view), a_t) to the window's
-                                 first TD target there, and no other loss sees it
+                                 first TD target there (its mean over the views counts as much
+                                 as step 0), and no other loss sees it
 """
 
 from __future__ import annotations
@@ -163,7 +164,8 @@ def _model_loss(
         view_q = q_logits_n(p["q"], z_view, a_n[0], cfg)
         view_ce = jnp.mean(soft_cross_entropy(view_q, targets[0], cfg), axis=0)  # (B,)
         weight = batch["view_weight"] * valid[0]
-        # Weighted as step 0 of the window is (rho^0 / H): views are more samples of that step.
+        # The views' mean loss is a second step-0 term (weight rho^0 / H, like step 0's own),
+        # whatever share of the windows has a view.
         view_mean = jnp.sum(view_ce * weight) / jnp.maximum(jnp.sum(weight), 1.0)
         value_loss = value_loss + view_mean / valid.shape[0]
     total = (

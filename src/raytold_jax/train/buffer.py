@@ -53,7 +53,8 @@ class ReplayBuffer:
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"ReplayBuffer.{name} must be a positive int, got {value!r}")
-        if not isinstance(self.lookback, int) or self.lookback < 0:
+        lookback = self.lookback
+        if not isinstance(lookback, int) or isinstance(lookback, bool) or lookback < 0:
             raise ValueError(f"ReplayBuffer.lookback must be an int >= 0, got {self.lookback!r}")
         if self.rows < self.horizon + self.lookback:
             raise ValueError(

@@ -107,11 +107,17 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.explore_std must be >= 0, got {self.explore_std!r}")
         if not (
             isinstance(self.planner_view_fraction, int | float)
+            and not isinstance(self.planner_view_fraction, bool)
             and 0.0 <= self.planner_view_fraction <= 1.0
         ):
             raise ValueError(
                 "TrainConfig.planner_view_fraction must be in [0, 1], got "
                 f"{self.planner_view_fraction!r}"
+            )
+        if not isinstance(self.planner_view_value_only, bool):
+            raise ValueError(
+                "TrainConfig.planner_view_value_only must be a bool, got "
+                f"{self.planner_view_value_only!r}"
             )
         rows_needed = max(self.told.horizon + self.lookback, self.seed_steps)
         if self.buffer_capacity // self.n_envs < rows_needed:

@@ -1,0 +1,52 @@
+"""RAY-TOLD with PlannerConfig fields changed, on calibration seeds (never the suites).
+
+    python experiments/eval_planner_variant.py policy-anchor --alpha 0.1 \\
+        --set '{"policy_anchor": true}'
+
+writes ``results/calibration/seeds_<start>-<stop>/<name>/raytold_a<alpha>.json`` and the table of
+that folder (copy the MPPI row of the same seeds there to get the paired p-value).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from raytold_jax.env import EnvParams
+from raytold_jax.evaluate.cli import build_method, evaluate
+from raytold_jax.evaluate.suites import CALIBRATION_START, parse_seeds
+from raytold_jax.planner import make_plan
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("name", help="folder name of the variant")
+    parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
+    parser.add_argument("--set", default="{}", help="JSON object of PlannerConfig fields")
+    parser.add_argument("--seeds", default=f"{CALIBRATION_START}:{CALIBRATION_START + 200}")
+    parser.add_argument("--ckpt", default=None)
+    parser.add_argument("--results", default="results/calibration")
+    args = parser.parse_args()
+    seeds = parse_seeds(None, args.seeds)
+    if min(seeds) < CALIBRATION_START:
+        raise SystemExit(f"eval_planner_variant: use calibration seeds (>= {CALIBRATION_START})")
+    method = build_method("raytold", args.alpha, args.ckpt)
+    try:
+        cfg = method.config.replace(**json.loads(args.set))
+    except (TypeError, ValueError) as err:
+        parser.error(f"--set: {err}")
+    method = dataclasses.replace(
+        method,
+        config=cfg,
+        plan=make_plan(cfg, EnvParams(), method.model_cfg),
+        label=f"{method.label[:-1]}, {args.name})",
+    )
+    folder = Path(args.results) / f"seeds_{args.seeds.replace(':', '-')}" / args.name
+    result = evaluate(method, seeds, folder)
+    print(f"{method.label}: success {result['metrics']['success']} -> {folder}")
+
+
+if __name__ == "__main__":
+    main()
