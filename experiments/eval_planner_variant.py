@@ -16,7 +16,7 @@ from pathlib import Path
 
 from raytold_jax.env import EnvParams
 from raytold_jax.evaluate.cli import build_method, evaluate
-from raytold_jax.evaluate.suites import CALIBRATION_START, parse_seeds
+from raytold_jax.evaluate.suites import CALIBRATION_START, calibration_seeds
 from raytold_jax.planner import make_plan
 
 
@@ -29,9 +29,10 @@ def main() -> None:
     parser.add_argument("--ckpt", default=None)
     parser.add_argument("--results", default="results/calibration")
     args = parser.parse_args()
-    seeds = parse_seeds(None, args.seeds)
-    if min(seeds) < CALIBRATION_START:
-        raise SystemExit(f"eval_planner_variant: use calibration seeds (>= {CALIBRATION_START})")
+    try:
+        seeds = calibration_seeds(args.seeds)
+    except ValueError as err:
+        parser.error(str(err))
     method = build_method("raytold", args.alpha, args.ckpt)
     try:
         cfg = method.config.replace(**json.loads(args.set))

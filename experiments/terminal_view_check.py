@@ -12,20 +12,16 @@ ended before the time limit only, as in ``value_check.py``).
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from value_check import discounted_returns
+from value_check import discounted_returns, raytold_trace, raytold_trace_arguments
 
 from raytold_jax.env import EnvParams, split_observation
-from raytold_jax.evaluate.cli import build_method
-from raytold_jax.evaluate.runner import closed_loop_trace
-from raytold_jax.evaluate.suites import CALIBRATION_START, parse_seeds
-from raytold_jax.planner.hypotheses import hypotheses_from_observation, predicted_observation
+from raytold_jax.planner.hypotheses import planner_view
 from raytold_jax.planner.latent import terminal_value
 
 
@@ -39,31 +35,19 @@ def scan_stats(obs: np.ndarray, params: EnvParams) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--seeds", default=f"{CALIBRATION_START}:{CALIBRATION_START + 32}")
-    parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
-    parser.add_argument("--ckpt", default=None)
-    parser.add_argument("--out", default="docs/terminal_view_check.json")
-    args = parser.parse_args()
-    seeds = parse_seeds(None, args.seeds)
-    if min(seeds) < CALIBRATION_START:
-        raise SystemExit(f"terminal_view_check: use calibration seeds (>= {CALIBRATION_START})")
+    args = raytold_trace_arguments(__doc__, "docs/terminal_view_check.json")
     env_params = EnvParams()
-    method = build_method("raytold", args.alpha, args.ckpt)
+    method, trace = raytold_trace(args)
     horizon, gamma = method.config.horizon, method.config.gamma
-    trace = closed_loop_trace(method.plan, method.params, seeds, env_params, horizon)
     live, obs = trace["live"], trace["obs"]
     ended = (live & trace["terminated"]).any(axis=0)
     returns = discounted_returns(trace["reward"], live, gamma)
     t_idx, n_idx = np.nonzero(live[horizon:] & ended[None, :])
     then, real = obs[t_idx, n_idx], obs[t_idx + horizon, n_idx]
+    t_ahead = horizon * env_params.dt
 
-    def view(then: jax.Array, now: jax.Array) -> jax.Array:
-        hypotheses = hypotheses_from_observation(then, env_params)
-        goal = then[:2] + then[4:6]
-        return predicted_observation(now[:4], goal, hypotheses, horizon * env_params.dt, env_params)
-
-    viewed = np.asarray(jax.jit(jax.vmap(view))(jnp.asarray(then), jnp.asarray(real)))
+    view = jax.jit(jax.vmap(lambda a, b: planner_view(a, b[:4], t_ahead, env_params)))
+    viewed = np.asarray(view(jnp.asarray(then), jnp.asarray(real)))
     value = jax.jit(lambda o: terminal_value(method.params, o, method.model_cfg))
     phi_real, phi_view = np.asarray(value(jnp.asarray(real))), np.asarray(value(viewed))
     realised = returns[t_idx + horizon, n_idx]

@@ -24,9 +24,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from raytold_jax.env import EnvParams  # noqa: E402
-from raytold_jax.evaluate.cli import build_method  # noqa: E402
+from raytold_jax.evaluate.cli import Method, build_method  # noqa: E402
 from raytold_jax.evaluate.runner import closed_loop_trace  # noqa: E402
-from raytold_jax.evaluate.suites import CALIBRATION_START, parse_seeds  # noqa: E402
+from raytold_jax.evaluate.suites import CALIBRATION_START, calibration_seeds  # noqa: E402
 from raytold_jax.planner.latent import terminal_value  # noqa: E402
 
 
@@ -40,20 +40,35 @@ def discounted_returns(reward: np.ndarray, live: np.ndarray, gamma: float) -> np
     return returns
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+def raytold_trace_arguments(doc: str, out: str) -> argparse.Namespace:
+    """The command line of the closed-loop checks: --seeds (calibration only), --alpha, --ckpt
+    and --out (default ``out``)."""
+    parser = argparse.ArgumentParser(description=doc)
     parser.add_argument("--seeds", default=f"{CALIBRATION_START}:{CALIBRATION_START + 32}")
     parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
     parser.add_argument("--ckpt", default=None)
-    parser.add_argument("--out", default="docs/value_check.png")
+    parser.add_argument("--out", default=out)
     args = parser.parse_args()
-    seeds = parse_seeds(None, args.seeds)
-    if min(seeds) < CALIBRATION_START:
-        raise SystemExit(f"value_check: use calibration seeds (>= {CALIBRATION_START})")
-    env_params = EnvParams()
+    try:
+        args.seeds_list = calibration_seeds(args.seeds)
+    except ValueError as err:
+        parser.error(str(err))
+    return args
+
+
+def raytold_trace(args: argparse.Namespace) -> tuple[Method, dict[str, np.ndarray]]:
+    """RAY-TOLD (``args.alpha``, model ``args.ckpt``) and its closed-loop trace on the seeds."""
     method = build_method("raytold", args.alpha, args.ckpt)
+    trace = closed_loop_trace(
+        method.plan, method.params, args.seeds_list, EnvParams(), method.config.horizon
+    )
+    return method, trace
+
+
+def main() -> None:
+    args = raytold_trace_arguments(__doc__, "docs/value_check.png")
+    method, trace = raytold_trace(args)
     cfg = method.config
-    trace = closed_loop_trace(method.plan, method.params, seeds, env_params, cfg.horizon)
     live = trace["live"]
     ended = (live & trace["terminated"]).any(axis=0)  # timeouts never terminate
     returns = discounted_returns(trace["reward"], live, cfg.gamma)

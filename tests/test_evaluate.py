@@ -12,7 +12,7 @@ from raytold_jax.env import EnvParams
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.runner import closed_loop_trace, run_episodes
 from raytold_jax.evaluate.stats import mcnemar_exact, wilson_interval
-from raytold_jax.evaluate.suites import parse_seeds
+from raytold_jax.evaluate.suites import calibration_seeds, parse_seeds
 from raytold_jax.evaluate.table import load_results, render_table, write_table
 from raytold_jax.planner import PlannerConfig, make_plan
 
@@ -98,6 +98,13 @@ def test_table_matches_json(tmp_path):
     assert cells[8].startswith("0.0%")  # timeout
     assert cells[10] == "5"
     assert render_table(results) in table
+
+
+def test_calibration_seeds_refuse_the_suites():
+    assert calibration_seeds("100000:100003") == [100000, 100001, 100002]
+    for suite_range in ("0:100", "1000:2000", "99999:100001"):
+        with pytest.raises(ValueError, match="calibration seeds"):
+            calibration_seeds(suite_range)
 
 
 def test_parse_seeds():

@@ -168,12 +168,8 @@ def test_raytold_needs_a_model_config():
 
 
 def test_policy_anchor_scores_u_pi_itself():
-    cfg = PlannerConfig(
-        method="raytold",
-        alpha=0.25,
-        anchor_samples=False,
-        iterations=1,
-        **{k: v for k, v in SMALL.items() if k != "iterations"},
+    cfg = PlannerConfig(method="raytold", alpha=0.25, anchor_samples=False, **SMALL).replace(
+        iterations=1
     )
     mean = jnp.full((cfg.horizon, 2), 1.0)
     u_pi = jnp.full((cfg.horizon, 2), -1.0).at[:, 1].set(-0.2)

@@ -21,3 +21,12 @@ def parse_seeds(suite: str | None = None, seeds: str | None = None) -> list[int]
         raise ValueError(f"unknown suite {suite!r}; choose one of {sorted(SUITES)} or give seeds")
     start, stop = SUITES[suite]
     return list(range(start, stop))
+
+
+def calibration_seeds(seeds: str) -> list[int]:
+    """The seeds of ``"START:STOP"``, refused unless all are calibration seeds (>= 100 000), so
+    that no tuning or diagnostic script can touch a suite."""
+    chosen = parse_seeds(None, seeds)
+    if chosen[0] < CALIBRATION_START:
+        raise ValueError(f"use calibration seeds (>= {CALIBRATION_START}), got {seeds!r}")
+    return chosen

@@ -82,3 +82,13 @@ def predicted_observation(
         params.lidar_range,
     )
     return build_observation(ego, goal, ranges, hit_velocities)
+
+
+def planner_view(
+    earlier_obs: jax.Array, ego: jax.Array, t_ahead: float | jax.Array, params: EnvParams
+) -> jax.Array:
+    """What a planner that saw ``earlier_obs`` (obs_size,) predicts it would observe at ``ego``
+    (4,) ``t_ahead`` s later: ``predicted_observation`` with that scan's hypotheses and goal."""
+    goal = earlier_obs[:2] + earlier_obs[4:6]
+    hypotheses = hypotheses_from_observation(earlier_obs, params)
+    return predicted_observation(ego, goal, hypotheses, t_ahead, params)

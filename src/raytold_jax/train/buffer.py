@@ -55,7 +55,7 @@ class ReplayBuffer:
                 raise ValueError(f"ReplayBuffer.{name} must be a positive int, got {value!r}")
         lookback = self.lookback
         if not isinstance(lookback, int) or isinstance(lookback, bool) or lookback < 0:
-            raise ValueError(f"ReplayBuffer.lookback must be an int >= 0, got {self.lookback!r}")
+            raise ValueError(f"ReplayBuffer.lookback must be an int >= 0, got {lookback!r}")
         if self.rows < self.horizon + self.lookback:
             raise ValueError(
                 f"ReplayBuffer.capacity ({self.capacity}) must hold at least horizon + lookback "

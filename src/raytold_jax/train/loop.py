@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from raytold_jax.env import EnvState
 from raytold_jax.planner import PlanState, init_plan_state, make_plan, observe
-from raytold_jax.planner.hypotheses import hypotheses_from_observation, predicted_observation
+from raytold_jax.planner.hypotheses import planner_view
 from raytold_jax.told.agent import AgentState, init_agent, update
 from raytold_jax.told.networks import denormalize_action, encode, policy_sample
 from raytold_jax.train.buffer import BufferState, ReplayBuffer
@@ -130,15 +130,10 @@ class Trainer:
         then, has_then = batch.pop("lookback_obs"), batch.pop("has_lookback")
         now = batch["obs"][0]
 
-        def view(then: jax.Array, now: jax.Array) -> jax.Array:
-            goal = then[:2] + then[4:6]
-            hypotheses = hypotheses_from_observation(then, cfg.env)
-            t_ahead = cfg.planner_view_steps * cfg.env.dt
-            return predicted_observation(now[:4], goal, hypotheses, t_ahead, cfg.env)
-
+        t_ahead = cfg.planner_view_steps * cfg.env.dt
+        views = jax.vmap(lambda a, b: planner_view(a, b[:4], t_ahead, cfg.env))(then, now)
         chosen = jax.random.uniform(key, has_then.shape) < cfg.planner_view_fraction
         use = chosen & (has_then > 0)
-        views = jax.vmap(view)(then, now)
         if cfg.planner_view_value_only:
             batch["view_obs"], batch["view_weight"] = views, use.astype(jnp.float32)
         else:
