@@ -10,7 +10,8 @@
     python experiments/train_variants.py planner-view     # -> runs/variant_planner-view
     python experiments/train_variants.py planner-view-value  # -> runs/variant_planner-view-value
 
-Each is the ``cpu`` preset with one change; the run resumes like ``make train``. Compare the
+Each is the ``cpu`` preset with one change; the run resumes like ``make train``. ``--seed N``
+trains the same variant from another training seed (-> runs/variant_<name>_seedN). Compare the
 result on calibration seeds, never on the suites:
 
     python -m raytold_jax.evaluate --method raytold --alpha 0.2 --seeds 100000:100100 \\
@@ -125,10 +126,14 @@ VARIANTS = {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("variant", choices=sorted(VARIANTS))
-    parser.add_argument("--run-dir", default=None, help="default: runs/variant_<variant>")
+    parser.add_argument("--seed", type=int, default=0, help="training seed (TrainConfig.seed)")
+    parser.add_argument(
+        "--run-dir", default=None, help="default: runs/variant_<variant>[_seed<N> for N != 0]"
+    )
     args = parser.parse_args()
-    cfg = VARIANTS[args.variant]()
-    train(cfg, args.run_dir or f"runs/variant_{args.variant}")
+    cfg = dataclasses.replace(VARIANTS[args.variant](), seed=args.seed)
+    suffix = f"_seed{args.seed}" if args.seed else ""
+    train(cfg, args.run_dir or f"runs/variant_{args.variant}{suffix}")
 
 
 if __name__ == "__main__":

@@ -195,6 +195,7 @@ def test_config_validation_names_the_field():
         ({"alpha": 0.2}, "alpha"),
         ({"method": "raytold", "alpha": 1.5}, "alpha"),
         ({"noise_std": (1.0, -1.0)}, "noise_std"),
+        ({"value_heads": "max"}, "value_heads"),
     ):
         with pytest.raises(ValueError, match=field):
             PlannerConfig(**kwargs)

@@ -122,6 +122,19 @@ def _randomise_heads(params, key):
     return {**params, "q": noisy(params["q"], k1), "target_q": noisy(params["target_q"], k2)}
 
 
+def test_q_value_reduces_heads_by_mean_or_min(env_obs):
+    params = jax.jit(_randomise_heads)(init_params(jax.random.key(0), TINY), jax.random.key(1))
+    z = encode(params, env_obs, TINY)
+    a = policy_mean(params, z, TINY)
+    per_head = logits_to_value(q_logits_n(params["q"], z, normalize_action(a, TINY), TINY), TINY)
+    assert per_head.shape == (TINY.num_q, 8)
+    assert float(jnp.max(per_head.max(0) - per_head.min(0))) > 1e-3  # the heads disagree
+    np.testing.assert_allclose(q_value(params, z, a, TINY), per_head.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(q_value(params, z, a, TINY, heads="min"), per_head.min(0))
+    with pytest.raises(ValueError, match="heads must be one of"):
+        q_value(params, z, a, TINY, heads="max")
+
+
 def test_td_target_is_not_bootstrapped_across_termination():
     params = jax.jit(_randomise_heads)(init_params(jax.random.key(0), TINY), jax.random.key(1))
     next_z = jax.jit(encode, static_argnums=2)(

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from raytold_jax.told.networks import Q_HEAD_REDUCTIONS
+
 METHODS = ("mppi", "raytold", "policy", "latent")
 NUM_ANCHORS = 7  # the mean, braking, keep-going, reverse, throttle, full-lock left and right
 
@@ -40,6 +42,9 @@ class PlannerConfig:
       policy_anchor: make the first of the floor(alpha K) policy samples u^pi itself, noise-free,
         so the policy's own plan is always scored exactly (the policy counterpart of the mean
         anchor). No effect when alpha K < 1.
+      value_heads: how the terminal value Phi reduces the Q ensemble: "mean" of all heads
+        (TD-MPC2's planning value) or their "min" (pessimistic where the heads disagree, as on
+        terminal views unlike any training scan).
     """
 
     method: str = "mppi"
@@ -57,6 +62,7 @@ class PlannerConfig:
     anchor_samples: bool = True
     noise_correlation: float = 0.8
     policy_anchor: bool = False
+    value_heads: str = "mean"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -86,6 +92,11 @@ class PlannerConfig:
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(
                 f"PlannerConfig.noise_correlation must be in [0, 1), got {self.noise_correlation!r}"
+            )
+        if self.value_heads not in Q_HEAD_REDUCTIONS:
+            raise ValueError(
+                f"PlannerConfig.value_heads must be one of {Q_HEAD_REDUCTIONS}, "
+                f"got {self.value_heads!r}"
             )
         if not (math.isfinite(self.inflation) and self.inflation > -0.4):
             raise ValueError(f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}")

@@ -23,10 +23,14 @@ def policy_sequence(params: Any, obs: jax.Array, horizon: int, model_cfg: Any) -
     return actions
 
 
-def terminal_value(params: Any, terminal_obs: jax.Array, model_cfg: Any) -> jax.Array:
-    """Phi = C(z, pi(z)) with z = h(x_{k,H}), for terminal observations (K, obs_size) -> (K,)."""
+def terminal_value(
+    params: Any, terminal_obs: jax.Array, model_cfg: Any, heads: str = "mean"
+) -> jax.Array:
+    """Phi = C(z, pi(z)) with z = h(x_{k,H}), for terminal observations (K, obs_size) -> (K,);
+    ``heads`` reduces the Q ensemble ("mean" or "min", see ``told.q_value``)."""
     z = told.encode(params, terminal_obs, model_cfg)
-    return told.q_value(params, z, told.policy_mean(params, z, model_cfg), model_cfg)
+    action = told.policy_mean(params, z, model_cfg)
+    return told.q_value(params, z, action, model_cfg, heads=heads)
 
 
 def latent_returns(

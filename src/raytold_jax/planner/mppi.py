@@ -236,7 +236,7 @@ def physics_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) 
             # a live rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline).
             if use_model:
                 terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
-                live_value = terminal_value(params, terminal, model_cfg)
+                live_value = terminal_value(params, terminal, model_cfg, cfg.value_heads)
             else:
                 live_value = jnp.zeros_like(returns)
             tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)

@@ -172,22 +172,29 @@ def predict_reward(params: Params, z: jax.Array, a: jax.Array, cfg: TOLDConfig) 
     return logits_to_value(reward_logits_n(params, z, normalize_action(a, cfg), cfg), cfg)
 
 
+Q_HEAD_REDUCTIONS = ("mean", "min")
+
+
 def q_value(
     params: Params,
     z: jax.Array,
     a: jax.Array,
     cfg: TOLDConfig,
     key: jax.Array | None = None,
+    heads: str = "mean",
 ) -> jax.Array:
     """C(z, a): discounted-return estimate (...) in reward units; a (..., 2) in env units.
 
-    Without ``key``: the mean over all ``num_q`` online heads, deterministic, so a planner's
-    terminal value does not flicker between calls. With ``key``: the mean of 2 random heads, as
-    TD-MPC2 plans (the same quantity in expectation, noisier).
+    Without ``key``: all ``num_q`` online heads, deterministic, so a planner's terminal value
+    does not flicker between calls. With ``key``: 2 random heads, as TD-MPC2 plans. ``heads``
+    reduces the chosen heads: "mean" (TD-MPC2's planning value) or "min" (the pessimistic value
+    its TD targets use, lower where the heads disagree).
     """
+    if heads not in Q_HEAD_REDUCTIONS:
+        raise ValueError(f"heads must be one of {Q_HEAD_REDUCTIONS}, got {heads!r}")
     q_params = params["q"] if key is None else select_heads(params["q"], key, cfg)
-    logits = q_logits_n(q_params, z, normalize_action(a, cfg), cfg)
-    return jnp.mean(logits_to_value(logits, cfg), axis=0)
+    values = logits_to_value(q_logits_n(q_params, z, normalize_action(a, cfg), cfg), cfg)
+    return jnp.min(values, axis=0) if heads == "min" else jnp.mean(values, axis=0)
 
 
 def policy_mean(params: Params, z: jax.Array, cfg: TOLDConfig) -> jax.Array:
