@@ -1,5 +1,6 @@
-"""Table II, reproduced: MPPI and RAY-TOLD alpha = 0, 0.1, 0.2, plus the policy prior alone and
-TD-MPC2-style latent planning, on the ``paper`` and ``large`` suites (``make reproduce``).
+"""Table II, reproduced: MPPI and RAY-TOLD alpha = 0, 0.1, 0.2, plus the policy prior alone,
+TD-MPC2-style latent planning and RAY-TOLD alpha = 0.1 without its terminal value (the policy
+samples alone), on the ``paper`` and ``large`` suites (``make reproduce``).
 
 Results already in ``results/<suite>/`` are kept unless ``--force``; tables are regenerated.
 Each row's JSON records its wall time (``make bench-raytold`` sums them per suite).
@@ -21,6 +22,7 @@ ROWS = [
     ("raytold", 0.2),
     ("policy", 0.0),
     ("latent", 0.1),
+    ("seeded", 0.1),
 ]
 
 

@@ -169,3 +169,21 @@ def test_closed_loop_trace_agrees_with_run_episodes():
         episodes["min_clearance"],
         rtol=1e-6,
     )
+
+
+def test_build_method_names_and_configs():
+    from raytold_jax.evaluate.cli import build_method
+
+    expected = {
+        ("mppi", 0.0): ("mppi", "mppi", 0.0, True),
+        ("raytold", 0.1): ("raytold_a0.1", "raytold", 0.1, True),
+        ("seeded", 0.1): ("seeded_a0.1", "raytold", 0.1, False),
+        ("policy", 0.0): ("policy", "policy", 0.0, True),
+    }
+    for (method, alpha), (name, planner, cfg_alpha, uses_value) in expected.items():
+        built = build_method(method, alpha)
+        assert built.name == name and built.config.method == planner
+        assert built.config.alpha == cfg_alpha
+        assert built.config.use_terminal_value is uses_value
+    with pytest.raises(ValueError, match="unknown method"):
+        build_method("cem")

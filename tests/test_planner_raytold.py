@@ -56,7 +56,20 @@ def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
         tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
     )
     a_random, _ = jax.jit(value_only)(noisy, state, jax.random.PRNGKey(0))
-    assert not np.allclose(a_random, jax.jit(baseline)(None, state, jax.random.PRNGKey(0))[0])
+    a_base = jax.jit(baseline)(None, state, jax.random.PRNGKey(0))[0]
+    assert not np.allclose(a_random, a_base)
+    # Without the terminal value (the ablation) the same model is the baseline again.
+    no_value = PlannerConfig(method="raytold", alpha=0.0, use_terminal_value=False, **SMALL)
+    a_ablation, _ = jax.jit(make_plan(no_value, PARAMS, MODEL_CFG))(
+        noisy, state, jax.random.PRNGKey(0)
+    )
+    np.testing.assert_allclose(a_ablation, a_base, rtol=1e-6, atol=1e-6)
+    # The pessimistic reduction of the Q heads reaches the plan.
+    pessimistic = PlannerConfig(method="raytold", alpha=0.0, value_heads="min", **SMALL)
+    a_min, _ = jax.jit(make_plan(pessimistic, PARAMS, MODEL_CFG))(
+        noisy, state, jax.random.PRNGKey(0)
+    )
+    assert not np.allclose(a_min, a_random)
 
 
 @pytest.mark.parametrize("alpha", [0.1, 0.2, 0.5])

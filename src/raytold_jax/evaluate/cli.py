@@ -38,15 +38,16 @@ class Method:
 # TD-MPC2 plans 3 steps ahead in latent space; 5 steps (0.5 s) is our compromise between that
 # and the physics planners' 3 s, since the learned dynamics compound their error.
 LATENT_HORIZON = 5
-METHOD_CHOICES = ("mppi", "raytold", "policy", "latent")
+METHOD_CHOICES = ("mppi", "raytold", "seeded", "policy", "latent")
 
 
 def build_method(
     method: str, alpha: float = 0.1, ckpt: str | None = None, env_params: EnvParams | None = None
 ) -> Method:
-    """``mppi`` (no model), ``raytold`` with mixture ratio ``alpha``, ``policy`` (the policy prior
-    alone) or ``latent`` (TD-MPC2-style MPPI in latent space), the last three with the model at
-    ``ckpt`` (default: the shipped one)."""
+    """``mppi`` (no model), ``raytold`` with mixture ratio ``alpha``, ``seeded`` (the ablation of
+    RAY-TOLD without its terminal value: MPPI whose first floor(alpha K) samples are drawn around
+    u^pi), ``policy`` (the policy prior alone) or ``latent`` (TD-MPC2-style MPPI in latent
+    space), all but the first with the model at ``ckpt`` (default: the shipped one)."""
     env_params = env_params or EnvParams()
     if method == "mppi":
         cfg = PlannerConfig()
@@ -64,6 +65,9 @@ def build_method(
     if method == "raytold":
         cfg = PlannerConfig(method="raytold", alpha=alpha)
         name, label = f"raytold_a{alpha:g}", f"RAY-TOLD (α={alpha:g})"
+    elif method == "seeded":
+        cfg = PlannerConfig(method="raytold", alpha=alpha, use_terminal_value=False)
+        name, label = f"seeded_a{alpha:g}", f"MPPI + policy samples, no value (α={alpha:g})"
     elif method == "policy":
         cfg = PlannerConfig(method="policy")
         name, label = "policy", "Policy prior alone"

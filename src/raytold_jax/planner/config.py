@@ -45,6 +45,8 @@ class PlannerConfig:
       value_heads: how the terminal value Phi reduces the Q ensemble: "mean" of all heads
         (TD-MPC2's planning value) or their "min" (pessimistic where the heads disagree, as on
         terminal views unlike any training scan).
+      use_terminal_value: add gamma^H Phi to live RAY-TOLD rollouts (SPEC §2). False is an ablation,
+        not RAY-TOLD: the policy samples alone, scored by the physics part only.
     """
 
     method: str = "mppi"
@@ -63,6 +65,7 @@ class PlannerConfig:
     noise_correlation: float = 0.8
     policy_anchor: bool = False
     value_heads: str = "mean"
+    use_terminal_value: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

@@ -233,8 +233,9 @@ def physics_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) 
             )
             # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so
             # a collision is never worth more than avoiding it, whatever the learned value says;
-            # a live rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline).
-            if use_model:
+            # a live rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline
+            # and the ``use_terminal_value=False`` ablation).
+            if use_model and cfg.use_terminal_value:
                 terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
                 live_value = terminal_value(params, terminal, model_cfg, cfg.value_heads)
             else:
