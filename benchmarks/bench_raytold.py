@@ -1,9 +1,10 @@
 """RAY-TOLD planning cost beside the MPPI baseline (``make bench-raytold``, part of ``make bench``).
 
 At the paper's settings (K = 256, H = 30, M = 3) with the shipped model: single-environment
-latency of RAY-TOLD (alpha = 0.1) and MPPI timed interleaved in one process (their ratio is the
-figure to trust on a shared machine), throughput for 100 environments, compile times, and the
-wall time of ``make reproduce`` when a run of it recorded one.
+latency of RAY-TOLD (alpha = 0.1), MPPI and the no-value ablation timed interleaved in one
+process (their ratios are the figures to trust on a shared machine), throughput for 100
+environments, compile times, and the wall time of ``make reproduce`` when a run of it recorded
+one.
 """
 
 from __future__ import annotations
@@ -106,6 +107,10 @@ def main() -> None:
     configs = {
         "MPPI": PlannerConfig(),
         "RAY-TOLD (α=0.1)": PlannerConfig(method="raytold", alpha=0.1),
+        # The ablation row of Table II: what the terminal value costs.
+        "α=0.1 without the value (ablation)": PlannerConfig(
+            method="raytold", alpha=0.1, use_terminal_value=False
+        ),
     }
     obs, _ = reset(jax.random.PRNGKey(0), params_env)
     batch_obs, _ = jax.vmap(reset, in_axes=(0, None))(
@@ -144,7 +149,7 @@ def main() -> None:
         [
             f"Model: `{DEFAULT_CKPT}` (MLP {model_cfg.hidden_dim}, latent {model_cfg.latent_dim}, "
             f"{model_cfg.num_q} Q heads). K = 256, H = 30, M = 3. Medians of {repeats} repeats of "
-            "5 calls, both planners interleaved in one process.",
+            "5 calls, all planners interleaved in one process.",
             "",
             markdown_table(
                 ["planner", "1 env, per plan", "vs MPPI", "100 envs, plans/s", "compile"], rows

@@ -137,7 +137,12 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
-    parser.add_argument("--methods", nargs="+", default=["mppi"], help="mppi or raytold:ALPHA")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=["mppi"],
+        help="METHOD[:ALPHA], METHOD one of mppi, raytold, seeded, policy, latent",
+    )
     parser.add_argument("--ckpt", default=None)
     parser.add_argument("--out", default="docs/trajectories.png")
     parser.add_argument("--gif", default=None, help="also write a GIF of the first seed")

@@ -187,3 +187,5 @@ def test_build_method_names_and_configs():
         assert built.config.use_terminal_value is uses_value
     with pytest.raises(ValueError, match="unknown method"):
         build_method("cem")
+    with pytest.raises(ValueError, match="alpha > 0"):
+        build_method("seeded", 0.0)

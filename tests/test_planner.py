@@ -196,6 +196,10 @@ def test_config_validation_names_the_field():
         ({"method": "raytold", "alpha": 1.5}, "alpha"),
         ({"noise_std": (1.0, -1.0)}, "noise_std"),
         ({"value_heads": "max"}, "value_heads"),
+        ({"value_heads": "min"}, "value_heads"),  # RAY-TOLD only
+        ({"method": "latent", "use_terminal_value": False}, "use_terminal_value"),
+        ({"method": "raytold", "use_terminal_value": "false"}, "use_terminal_value"),
+        ({"policy_anchor": 1}, "policy_anchor"),
     ):
         with pytest.raises(ValueError, match=field):
             PlannerConfig(**kwargs)

@@ -64,6 +64,17 @@ def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
         noisy, state, jax.random.PRNGKey(0)
     )
     np.testing.assert_allclose(a_ablation, a_base, rtol=1e-6, atol=1e-6)
+    # With the policy samples in play, the ablation is RAY-TOLD with a zero value: the same
+    # samples around u^pi, scored without the value (the Q heads alone zeroed, so u^pi is the
+    # noisy model's), and unlike the baseline.
+    zero_q = {**noisy, "q": jax.tree.map(jnp.zeros_like, noisy["q"])}
+    seeded_cfg = PlannerConfig(method="raytold", alpha=0.25, use_terminal_value=False, **SMALL)
+    key0 = jax.random.PRNGKey(0)
+    a_seeded, _ = jax.jit(make_plan(seeded_cfg, PARAMS, MODEL_CFG))(noisy, state, key0)
+    raytold_cfg = seeded_cfg.replace(use_terminal_value=True)
+    a_zero_q, _ = jax.jit(make_plan(raytold_cfg, PARAMS, MODEL_CFG))(zero_q, state, key0)
+    np.testing.assert_allclose(a_seeded, a_zero_q, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(a_seeded, a_base)
     # The pessimistic reduction of the Q heads reaches the plan.
     pessimistic = PlannerConfig(method="raytold", alpha=0.0, value_heads="min", **SMALL)
     a_min, _ = jax.jit(make_plan(pessimistic, PARAMS, MODEL_CFG))(

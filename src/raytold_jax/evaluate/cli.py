@@ -66,6 +66,8 @@ def build_method(
         cfg = PlannerConfig(method="raytold", alpha=alpha)
         name, label = f"raytold_a{alpha:g}", f"RAY-TOLD (α={alpha:g})"
     elif method == "seeded":
+        if alpha <= 0:
+            raise ValueError("method 'seeded' needs alpha > 0: at alpha 0 it is plain MPPI")
         cfg = PlannerConfig(method="raytold", alpha=alpha, use_terminal_value=False)
         name, label = f"seeded_a{alpha:g}", f"MPPI + policy samples, no value (α={alpha:g})"
     elif method == "policy":

@@ -96,10 +96,20 @@ class PlannerConfig:
             raise ValueError(
                 f"PlannerConfig.noise_correlation must be in [0, 1), got {self.noise_correlation!r}"
             )
+        for name in ("anchor_samples", "policy_anchor", "use_terminal_value"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"PlannerConfig.{name} must be a bool, got {getattr(self, name)!r}"
+                )
         if self.value_heads not in Q_HEAD_REDUCTIONS:
             raise ValueError(
                 f"PlannerConfig.value_heads must be one of {Q_HEAD_REDUCTIONS}, "
                 f"got {self.value_heads!r}"
+            )
+        if self.method != "raytold" and (self.value_heads != "mean" or not self.use_terminal_value):
+            raise ValueError(
+                "PlannerConfig.value_heads and use_terminal_value change RAY-TOLD's terminal "
+                f"value only; leave them at their defaults for method={self.method!r}"
             )
         if not (math.isfinite(self.inflation) and self.inflation > -0.4):
             raise ValueError(f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}")
