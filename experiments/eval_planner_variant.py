@@ -12,10 +12,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from pathlib import Path
 
 from raytold_jax.env import EnvParams
-from raytold_jax.evaluate.cli import build_method, evaluate
+from raytold_jax.evaluate.cli import build_method, evaluate, results_folder
 from raytold_jax.evaluate.suites import CALIBRATION_START, calibration_seeds
 from raytold_jax.planner import make_plan
 
@@ -44,7 +43,7 @@ def main() -> None:
         plan=make_plan(cfg, EnvParams(), method.model_cfg),
         label=f"{method.label[:-1]}, {args.name})",
     )
-    folder = Path(args.results) / f"seeds_{args.seeds.replace(':', '-')}" / args.name
+    folder = results_folder(args.results, "calibration", args.seeds) / args.name
     result = evaluate(method, seeds, folder)
     print(f"{method.label}: success {result['metrics']['success']} -> {folder}")
 

@@ -189,3 +189,10 @@ def test_build_method_names_and_configs():
         build_method("cem")
     with pytest.raises(ValueError, match="alpha > 0"):
         build_method("seeded", 0.0)
+
+
+def test_results_folder_names_suites_and_seed_ranges(tmp_path):
+    from raytold_jax.evaluate.cli import results_folder
+
+    assert results_folder(tmp_path, "large") == tmp_path / "large"
+    assert results_folder(tmp_path, "paper", "100000:100200") == tmp_path / "seeds_100000-100200"

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from raytold_jax.env import EnvParams, reset, step
+from raytold_jax.planner.config import VALUE_HEADS
 from raytold_jax.told import (
     TOLDConfig,
     encode,
@@ -24,7 +25,12 @@ from raytold_jax.told import (
     update,
 )
 from raytold_jax.told.math import logits_to_value, soft_cross_entropy
-from raytold_jax.told.networks import normalize_action, q_logits_n, select_heads
+from raytold_jax.told.networks import (
+    Q_HEAD_REDUCTIONS,
+    normalize_action,
+    q_logits_n,
+    select_heads,
+)
 from raytold_jax.told.normalize import feature_dim, normalize_observation
 
 # Tiny networks keep compile and run time low; the shapes of the real ones are tested the same.
@@ -133,6 +139,7 @@ def test_q_value_reduces_heads_by_mean_or_min(env_obs):
     np.testing.assert_allclose(q_value(params, z, a, TINY, heads="min"), per_head.min(0))
     with pytest.raises(ValueError, match="heads must be one of"):
         q_value(params, z, a, TINY, heads="max")
+    assert tuple(Q_HEAD_REDUCTIONS) == VALUE_HEADS  # what the planner's config accepts
 
 
 def test_td_target_is_not_bootstrapped_across_termination():

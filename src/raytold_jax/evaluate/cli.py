@@ -133,6 +133,12 @@ def evaluate(
     return result
 
 
+def results_folder(root: str | Path, suite: str, seeds: str | None = None) -> Path:
+    """Where a run's JSONs and table go: ``root/<suite>``, or ``root/seeds_<start>-<stop>`` for
+    a ``"START:STOP"`` seed range."""
+    return Path(root) / (suite if seeds is None else f"seeds_{seeds.replace(':', '-')}")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--method", default="raytold", choices=METHOD_CHOICES)
@@ -143,9 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--results", default="results", help="results root folder")
     args = parser.parse_args(argv)
     seeds = parse_seeds(args.suite, args.seeds)
-    folder = Path(args.results) / (
-        args.suite if args.seeds is None else f"seeds_{args.seeds.replace(':', '-')}"
-    )
+    folder = results_folder(args.results, args.suite, args.seeds)
     method = build_method(args.method, args.alpha, args.ckpt)
     result = evaluate(method, seeds, folder)
     m = result["metrics"]

@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from raytold_jax.told.networks import Q_HEAD_REDUCTIONS
-
 METHODS = ("mppi", "raytold", "policy", "latent")
 NUM_ANCHORS = 7  # the mean, braking, keep-going, reverse, throttle, full-lock left and right
+# Reductions of the Q heads ``told.q_value`` offers; named here so that importing the planner's
+# config does not load the model package (a test keeps the two in step).
+VALUE_HEADS = ("mean", "min")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,10 +102,9 @@ class PlannerConfig:
                 raise ValueError(
                     f"PlannerConfig.{name} must be a bool, got {getattr(self, name)!r}"
                 )
-        if self.value_heads not in Q_HEAD_REDUCTIONS:
+        if self.value_heads not in VALUE_HEADS:
             raise ValueError(
-                f"PlannerConfig.value_heads must be one of {Q_HEAD_REDUCTIONS}, "
-                f"got {self.value_heads!r}"
+                f"PlannerConfig.value_heads must be one of {VALUE_HEADS}, got {self.value_heads!r}"
             )
         if self.method != "raytold" and (self.value_heads != "mean" or not self.use_terminal_value):
             raise ValueError(

@@ -172,7 +172,8 @@ def predict_reward(params: Params, z: jax.Array, a: jax.Array, cfg: TOLDConfig) 
     return logits_to_value(reward_logits_n(params, z, normalize_action(a, cfg), cfg), cfg)
 
 
-Q_HEAD_REDUCTIONS = ("mean", "min")
+# How ``q_value`` reduces its heads (the planner's ``PlannerConfig.value_heads``).
+Q_HEAD_REDUCTIONS = {"mean": jnp.mean, "min": jnp.min}
 
 
 def q_value(
@@ -191,10 +192,10 @@ def q_value(
     its TD targets use, lower where the heads disagree).
     """
     if heads not in Q_HEAD_REDUCTIONS:
-        raise ValueError(f"heads must be one of {Q_HEAD_REDUCTIONS}, got {heads!r}")
+        raise ValueError(f"heads must be one of {tuple(Q_HEAD_REDUCTIONS)}, got {heads!r}")
     q_params = params["q"] if key is None else select_heads(params["q"], key, cfg)
     values = logits_to_value(q_logits_n(q_params, z, normalize_action(a, cfg), cfg), cfg)
-    return jnp.min(values, axis=0) if heads == "min" else jnp.mean(values, axis=0)
+    return Q_HEAD_REDUCTIONS[heads](values, axis=0)
 
 
 def policy_mean(params: Params, z: jax.Array, cfg: TOLDConfig) -> jax.Array:
