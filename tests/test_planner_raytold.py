@@ -186,9 +186,15 @@ def test_model_only_methods_run_and_vmap(scene, model_params, method):
     assert np.all(np.abs(actions) <= np.array([PARAMS.accel_max, PARAMS.steer_max]) + 1e-6)
 
 
-def test_raytold_needs_a_model_config():
-    with pytest.raises(ValueError, match="model_cfg"):
-        make_plan(PlannerConfig(method="raytold", alpha=0.1))
+def test_raytold_refuses_parameters_that_do_not_fit_its_model_config(model_params):
+    # Without model_cfg the planner expects the paper preset; the small test model is refused
+    # with a message that names the mismatched layer, before any Dense layer fails.
+    plan = make_plan(PlannerConfig(method="raytold", alpha=0.1, **SMALL), PARAMS)
+    state = init_plan_state(jnp.zeros(186), PlannerConfig(**SMALL))
+    with pytest.raises(ValueError, match=r"TOLD parameter .* has shape .*load_params"):
+        jax.eval_shape(plan, model_params, state, jax.random.PRNGKey(0))
+    with pytest.raises(TypeError, match="TOLDConfig"):
+        make_plan(PlannerConfig(method="raytold", alpha=0.1), PARAMS, {"latent_dim": 128})
 
 
 def test_policy_anchor_scores_u_pi_itself():

@@ -28,8 +28,10 @@ class PlannerConfig:
       gamma: discount of the running reward and of the terminal value (gamma ** H).
       noise_std: (accel m/s^2, steer rad) standard deviation of the Gaussian perturbations.
       alpha: RAY-TOLD mixture ratio; the first floor(alpha * K) samples are drawn around u^pi.
-      inflation: m added to the obstacle radius when rollouts measure clearance; covers the error
-        of constant-velocity prediction and of placing a hypothesis from a single beam.
+      inflation: m added to the obstacle radius when rollouts measure clearance. (choose) -0.2
+        shrinks the discs: a hypothesis sits r behind the point its beam hit, so one obstacle's
+        hypotheses span up to twice its width and full-size discs close gaps that exist
+        (docs/calibration.md, seeds >= 100 000). The terminal scan keeps the true radius.
       inflation_rate: m/s by which the inflation changes with prediction time; a negative rate
         trusts far constant-velocity predictions less (crowds turn), which keeps 3 s forecasts
         from closing every gap and freezing the ego.

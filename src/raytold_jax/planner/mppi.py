@@ -294,18 +294,27 @@ def make_plan(
     """Build ``plan(params, state, key) -> (action (2,), state)``.
 
     ``params`` is the TOLD model's parameter pytree (ignored, may be None, for ``method="mppi"``);
-    ``model_cfg`` is its ``TOLDConfig`` (needed by every other method). ``plan`` is pure,
-    jittable and vmappable over (state, key): one call is one XLA program, the iterations and the
-    horizon are ``lax.scan``s. A non-finite observation gives a braking, zero-steer action and
-    leaves the warm-start mean unchanged.
+    ``model_cfg`` is its ``TOLDConfig``, by default ``TOLDConfig()`` (the paper preset). The
+    shipped model is the smaller ``cpu`` preset: pass the config ``told.load_params`` returns with
+    it. Parameters that do not fit ``model_cfg`` are refused with a ``ValueError`` when ``plan``
+    is first traced. ``plan`` is pure, jittable and vmappable over (state, key): one call is one
+    XLA program, the iterations and the horizon are ``lax.scan``s. A non-finite observation gives
+    a braking, zero-steer action and leaves the warm-start mean unchanged.
     """
     cfg = cfg or PlannerConfig()
     params_env = env_params or EnvParams()
-    if cfg.method != "mppi" and model_cfg is None:
-        raise ValueError(f"make_plan: method={cfg.method!r} needs model_cfg (the TOLDConfig)")
+    learned = cfg.method != "mppi"
+    if learned:
+        from raytold_jax.told import TOLDConfig, check_params
+
+        model_cfg = model_cfg or TOLDConfig()
+        if not isinstance(model_cfg, TOLDConfig):
+            raise TypeError(f"make_plan: model_cfg must be a TOLDConfig, got {type(model_cfg)}")
     propose = PROPOSERS[cfg.method](cfg, params_env, model_cfg)
 
     def plan(params: Any, state: PlanState, key: jax.Array) -> tuple[jax.Array, PlanState]:
+        if learned:
+            check_params(params, model_cfg)
         obs_ok = jnp.all(jnp.isfinite(state.obs))
         obs = jnp.where(obs_ok, state.obs, 0.0)
         shifted = jnp.concatenate([state.mean[1:], state.mean[-1:]], axis=0)

@@ -89,6 +89,35 @@ def init_params(key: jax.Array, cfg: TOLDConfig) -> Params:
     return params
 
 
+def check_params(params: Params, cfg: TOLDConfig) -> None:
+    """Raise ``ValueError`` unless ``params`` has the structure and shapes ``cfg`` builds.
+
+    Works on arrays and on tracers (shapes are static), so a jitted planner can check its
+    parameters while it traces, before a Dense layer fails on a matrix of the wrong size.
+    """
+    expected = jax.eval_shape(init_params, jax.random.PRNGKey(0), cfg)
+    got_leaves, got_tree = jax.tree_util.tree_flatten_with_path(params)
+    want_leaves, want_tree = jax.tree_util.tree_flatten_with_path(expected)
+    hint = (
+        "pass the TOLDConfig the parameters were made with, e.g. "
+        "`params, model_cfg = raytold_jax.told.load_params(path)`"
+    )
+    if got_tree != want_tree:
+        raise ValueError(
+            f"TOLD parameters do not match the model config: expected the pytree {want_tree}, "
+            f"got {got_tree}; {hint}"
+        )
+    for (path, got), (_, want) in zip(got_leaves, want_leaves, strict=True):
+        if tuple(jnp.shape(got)) != tuple(want.shape):
+            raise ValueError(
+                f"TOLD parameter {jax.tree_util.keystr(path)} has shape {tuple(jnp.shape(got))}, "
+                f"but the model config (hidden_dim={cfg.hidden_dim}, "
+                f"encoder_dim={cfg.encoder_dim}, latent_dim={cfg.latent_dim}, num_q={cfg.num_q}, "
+                f"num_bins={cfg.num_bins}) gives "
+                f"{tuple(want.shape)}; {hint}"
+            )
+
+
 def _apply(cfg: TOLDConfig, name: str, module_params: Params, x: jax.Array) -> jax.Array:
     return _modules(cfg)[name].apply({"params": module_params}, x)
 
