@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ import pytest
 from raytold_jax.env import EnvParams
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.runner import closed_loop_trace, run_episodes
-from raytold_jax.evaluate.stats import mcnemar_exact, wilson_interval
+from raytold_jax.evaluate.stats import mcnemar_exact, paired_difference_over_seeds, wilson_interval
 from raytold_jax.evaluate.suites import calibration_seeds, parse_seeds
 from raytold_jax.evaluate.table import load_results, render_table, write_table
 from raytold_jax.planner import PlannerConfig, make_plan
@@ -68,6 +70,58 @@ def test_mcnemar_exact_matches_binomial():
     expected = 2 * sum(math.comb(10, i) for i in range(3)) / 2**10
     assert test["p_value"] == pytest.approx(expected)
     assert mcnemar_exact(a, a)["p_value"] == 1.0
+
+
+def test_paired_difference_over_seeds():
+    # Scenario 0: both models win, baseline fails (+1); 1: one of two wins, baseline fails (+0.5);
+    # 2: one of two wins, baseline wins (-0.5); 3: a tie at 0; 4: both fail, baseline wins (-1).
+    models = np.array([[1, 1, 1, 1, 0], [1, 0, 0, 1, 0]], bool)
+    baseline = np.array([0, 0, 1, 1, 1], bool)
+    d = np.array([1.0, 0.5, -0.5, 0.0, -1.0])
+    test = paired_difference_over_seeds(models, baseline)
+    stderr = d.std(ddof=1) / np.sqrt(5)
+    assert test["mean_difference"] == pytest.approx(d.mean())
+    assert test["ci95"] == pytest.approx((d.mean() - 1.96 * stderr, d.mean() + 1.96 * stderr), 1e-3)
+    assert test["p_value"] == pytest.approx(1.0)  # mean 0
+    # A recipe better on 30 of 100 scenarios and worse on 10: z = 0.2 / sqrt(0.4 - 0.04) * 10.
+    better = np.array([1] * 30 + [0] * 10 + [1] * 60, bool)
+    base = np.array([0] * 30 + [1] * 10 + [1] * 60, bool)
+    z = 0.2 / (np.sqrt((0.4 - 0.04) * 100 / 99) / 10)
+    expected = math.erfc(z / math.sqrt(2))
+    assert paired_difference_over_seeds(better, base)["p_value"] == pytest.approx(expected)
+    assert expected < mcnemar_exact(better, base)["p_value"] * 1.5  # the same evidence, roughly
+    with pytest.raises(ValueError, match="baseline"):
+        paired_difference_over_seeds(models, baseline[:4])
+
+
+def test_training_seed_spread_script_pairs_rows_by_scenario(tmp_path):
+    spec = importlib.util.spec_from_file_location(
+        "training_seed_spread",
+        Path(__file__).resolve().parents[1] / "experiments" / "training_seed_spread.py",
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+    def write(name, seeds, outcomes):
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({"episodes": {"seed": seeds, "outcome": outcomes}}))
+        return str(path)
+
+    s, c = "success", "collision"
+    base = write("mppi", [0, 1, 2, 3], [c, c, s, s])
+    # Listed in another order, and with a scenario the baseline lacks: rows pair by seed.
+    one = write("one", [3, 2, 1, 0, 9], [s, c, s, s, s])
+    two = write("two", [0, 1, 2, 3], [s, c, s, s])
+    out = tmp_path / "spread.md"
+    module.main(["--baseline", base, "--rows", f"one={one}", f"two={two}", "--out", str(out)])
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["scenarios"] == 4
+    assert summary["rows"]["one"]["a_only"] == 2 and summary["rows"]["one"]["b_only"] == 1
+    assert summary["rows"]["two"]["a_only"] == 1 and summary["rows"]["two"]["b_only"] == 0
+    assert summary["pooled"]["mean_difference"] == pytest.approx((1 + 0.5 - 0.5 + 0) / 4)
+    assert "| one | 75.0%" in out.read_text()
+    with pytest.raises(SystemExit):
+        module.main(["--baseline", base, "--rows", one, "--out", str(out)])
 
 
 def test_table_matches_json(tmp_path):

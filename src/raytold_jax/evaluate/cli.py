@@ -141,12 +141,34 @@ def results_folder(root: str | Path, suite: str, seeds: str | None = None) -> Pa
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--method", default="raytold", choices=METHOD_CHOICES)
-    parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
-    parser.add_argument("--suite", default="paper", choices=sorted(SUITES))
-    parser.add_argument("--seeds", default=None, help="START:STOP instead of the suite's seeds")
+    parser.add_argument(
+        "--method",
+        default="raytold",
+        choices=METHOD_CHOICES,
+        help="mppi: the baseline; raytold: Algorithm 1; seeded: RAY-TOLD without its terminal "
+        "value; policy: the policy prior alone; latent: MPPI wholly in latent space "
+        "(default raytold)",
+    )
+    parser.add_argument(
+        "--alpha", type=float, default=0.1, help="mixture ratio in [0, 1] (default 0.1)"
+    )
+    parser.add_argument(
+        "--suite",
+        default="paper",
+        choices=sorted(SUITES),
+        help="paper: seeds 0-99; large: seeds 1000-1999 (default paper)",
+    )
+    parser.add_argument(
+        "--seeds",
+        default=None,
+        help="START:STOP instead of the suite's seeds; writes to RESULTS/seeds_START-STOP/",
+    )
     parser.add_argument("--ckpt", default=None, help=f"model checkpoint (default {DEFAULT_CKPT})")
-    parser.add_argument("--results", default="results", help="results root folder")
+    parser.add_argument(
+        "--results",
+        default="results",
+        help="results root; writes RESULTS/<suite>/ (default results)",
+    )
     args = parser.parse_args(argv)
     seeds = parse_seeds(args.suite, args.seeds)
     folder = results_folder(args.results, args.suite, args.seeds)

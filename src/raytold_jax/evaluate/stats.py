@@ -24,6 +24,15 @@ def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def _sign_test_p(wins: int, losses: int) -> float:
+    """Exact two-sided binomial p-value of ``wins`` against ``losses`` under p = 1/2."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
 def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     """Exact (binomial) two-sided McNemar test on paired booleans ``a`` and ``b`` (same scenarios).
 
@@ -34,9 +43,45 @@ def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
         raise ValueError(f"mcnemar_exact needs paired arrays, got shapes {a.shape} and {b.shape}")
     a_only = int(np.sum(a & ~b))
     b_only = int(np.sum(~a & b))
-    n = a_only + b_only
-    if n == 0:
-        return {"a_only": 0, "b_only": 0, "p_value": 1.0}
-    k = min(a_only, b_only)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
-    return {"a_only": a_only, "b_only": b_only, "p_value": min(1.0, 2.0 * tail)}
+    return {"a_only": a_only, "b_only": b_only, "p_value": _sign_test_p(a_only, b_only)}
+
+
+def paired_difference_over_seeds(method: np.ndarray, baseline: np.ndarray) -> dict[str, float]:
+    """Paired test of a training recipe (several trained models of it) against a baseline.
+
+    ``method`` (S, N): success of each of S trained models (training seeds) on N scenarios;
+    ``baseline`` (N,): the baseline's success on the same scenarios. Per scenario, d = the
+    models' mean success minus the baseline's. If the recipe's models and the baseline succeed
+    with the same probability on every scenario, E[d] = 0; the test is the two-sided normal
+    (large-N) test of mean(d) = 0 with the standard error of the N paired differences.
+
+    A sign test on d would be wrong for S > 1: with a baseline that usually succeeds, a single
+    failing model makes d negative, so d's median is below 0 even when the recipe is as good.
+
+    It treats the S models as fixed: it tests these trained models together, not the spread a
+    new training seed would add. Returns ``mean_difference`` (a fraction), its ``ci95``, the
+    ``p_value`` and ``scenarios``.
+    """
+    method = np.atleast_2d(np.asarray(method, bool))
+    baseline = np.asarray(baseline, bool)
+    if method.ndim != 2 or baseline.shape != method.shape[1:]:
+        raise ValueError(
+            "paired_difference_over_seeds needs method (S, N) and baseline (N,), got "
+            f"{method.shape} and {baseline.shape}"
+        )
+    n = baseline.size
+    if n < 2:
+        raise ValueError(f"paired_difference_over_seeds needs at least 2 scenarios, got {n}")
+    difference = method.mean(axis=0) - baseline
+    mean = float(difference.mean())
+    stderr = float(difference.std(ddof=1)) / math.sqrt(n)
+    if stderr == 0.0:
+        p_value = 1.0 if mean == 0.0 else 0.0
+    else:
+        p_value = math.erfc(abs(mean) / stderr / math.sqrt(2.0))
+    return {
+        "mean_difference": mean,
+        "ci95": (mean - Z_95 * stderr, mean + Z_95 * stderr),
+        "p_value": p_value,
+        "scenarios": n,
+    }

@@ -1,0 +1,102 @@
+"""One planner row, several trained models of the same recipe, against one baseline.
+
+A Table II row measures one trained model; training runs of one recipe differ by several points
+(docs/raytold_attempts.md). This script puts the rows of several models (training seeds) side by
+side, each paired with the same baseline episodes, and adds the recipe-level test: per scenario,
+the models' mean success minus the baseline's, and the normal test of its mean
+(``evaluate.stats.paired_difference_over_seeds``).
+
+    python experiments/training_seed_spread.py --baseline results/large/mppi.json \\
+        --rows "seed 0 (shipped)=results/large/raytold_a0.1.json" \\
+               "seed 1=results/training_seeds/cpu-seed1/large/raytold_a0.1.json" \\
+        --out results/training_seeds/large.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from raytold_jax.evaluate.stats import mcnemar_exact, paired_difference_over_seeds, wilson_interval
+
+
+def successes_by_seed(path: str | Path) -> dict[int, bool]:
+    """{scenario seed: success} from a results JSON of ``python -m raytold_jax.evaluate``."""
+    episodes = json.loads(Path(path).read_text())["episodes"]
+    return {
+        int(s): o == "success" for s, o in zip(episodes["seed"], episodes["outcome"], strict=True)
+    }
+
+
+def spread_table(baseline: str | Path, rows: dict[str, str | Path]) -> tuple[str, dict]:
+    """Markdown table and a summary dict: each row against the baseline, then the pooled test."""
+    base = successes_by_seed(baseline)
+    runs = {name: successes_by_seed(path) for name, path in rows.items()}
+    scenarios = sorted(set(base).intersection(*runs.values()))
+    if not scenarios:
+        raise ValueError("the rows and the baseline share no scenario seeds")
+    b = np.array([base[s] for s in scenarios])
+    models = np.array([[run[s] for s in scenarios] for run in runs.values()])
+    n = len(scenarios)
+
+    def rate(x: np.ndarray) -> str:
+        low, high = wilson_interval(int(x.sum()), n)
+        return f"{100 * x.mean():.1f}% [{100 * low:.0f}, {100 * high:.0f}]"
+
+    lines = [
+        f"Paired on {n} scenarios (seeds {scenarios[0]}–{scenarios[-1]}); baseline {rate(b)}.",
+        "",
+        "| model | success | vs baseline | p (exact McNemar) | only this model / only baseline |",
+        "|---|---|---|---|---|",
+    ]
+    summary = {"scenarios": n, "baseline_success": float(b.mean()), "rows": {}}
+    for name, x in zip(runs, models, strict=True):
+        test = mcnemar_exact(x, b)
+        diff = 100 * (x.mean() - b.mean())
+        lines.append(
+            f"| {name} | {rate(x)} | {diff:+.1f} points | {test['p_value']:.3g} | "
+            f"{test['a_only']} / {test['b_only']} |"
+        )
+        summary["rows"][name] = {"success": float(x.mean()), **test}
+    pooled = paired_difference_over_seeds(models, b)
+    low, high = (100 * x for x in pooled["ci95"])
+    lines += [
+        f"| mean of the {len(runs)} models (paired difference per scenario) | "
+        f"{100 * models.mean():.1f}% | {100 * pooled['mean_difference']:+.1f} points "
+        f"[{low:+.1f}, {high:+.1f}] | {pooled['p_value']:.3g} (normal test) | |",
+        "",
+        "Last row: per scenario, the models' mean success minus the baseline's; its mean with a "
+        "95% interval and the two-sided normal test of mean 0. It treats these models as fixed: "
+        "it does not cover the spread of a new training seed.",
+    ]
+    summary["pooled"] = pooled
+    return "\n".join(lines) + "\n", summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--baseline", required=True, help="the baseline's results JSON")
+    parser.add_argument(
+        "--rows", nargs="+", required=True, help="NAME=PATH of each model's results JSON"
+    )
+    parser.add_argument("--out", required=True, help="Markdown file to write (JSON beside it)")
+    args = parser.parse_args(argv)
+    rows = {}
+    for item in args.rows:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            parser.error(f"--rows takes NAME=PATH, got {item!r}")
+        rows[name] = path
+    table, summary = spread_table(args.baseline, rows)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(table)
+    out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
