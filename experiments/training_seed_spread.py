@@ -18,7 +18,11 @@ import argparse
 import json
 from pathlib import Path
 
+import matplotlib
 import numpy as np
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
 
 from raytold_jax.evaluate.stats import mcnemar_exact, paired_difference_over_seeds, wilson_interval
 
@@ -52,7 +56,12 @@ def spread_table(baseline: str | Path, rows: dict[str, str | Path]) -> tuple[str
         "| model | success | vs baseline | p (exact McNemar) | only this model / only baseline |",
         "|---|---|---|---|---|",
     ]
-    summary = {"scenarios": n, "baseline_success": float(b.mean()), "rows": {}}
+    summary = {
+        "scenarios": n,
+        "baseline_success": float(b.mean()),
+        "baseline_ci95": wilson_interval(int(b.sum()), n),
+        "rows": {},
+    }
     for name, x in zip(runs, models, strict=True):
         test = mcnemar_exact(x, b)
         diff = 100 * (x.mean() - b.mean())
@@ -60,7 +69,11 @@ def spread_table(baseline: str | Path, rows: dict[str, str | Path]) -> tuple[str
             f"| {name} | {rate(x)} | {diff:+.1f} points | {test['p_value']:.3g} | "
             f"{test['a_only']} / {test['b_only']} |"
         )
-        summary["rows"][name] = {"success": float(x.mean()), **test}
+        summary["rows"][name] = {
+            "success": float(x.mean()),
+            "ci95": wilson_interval(int(x.sum()), n),
+            **test,
+        }
     pooled = paired_difference_over_seeds(models, b)
     low, high = (100 * x for x in pooled["ci95"])
     lines += [
@@ -76,6 +89,45 @@ def spread_table(baseline: str | Path, rows: dict[str, str | Path]) -> tuple[str
     return "\n".join(lines) + "\n", summary
 
 
+def plot_spread(summary: dict, title: str, path: str | Path) -> None:
+    """Each model's success with its 95% interval, the baseline's as a band, and the models'
+    mean difference with its interval in the legend."""
+    names = list(summary["rows"])
+    fig, ax = plt.subplots(figsize=(6.4, 0.55 * len(names) + 1.6), dpi=120)
+    low, high = summary["baseline_ci95"]
+    ax.axvspan(100 * low, 100 * high, color="0.88")
+    ax.axvline(100 * summary["baseline_success"], color="0.4", lw=1)
+    right = 100 * high
+    for i, name in enumerate(names):
+        row = summary["rows"][name]
+        rate = 100 * row["success"]
+        lo, hi = (100 * v for v in row["ci95"])
+        right = max(right, hi)
+        colour = "tab:green" if row["p_value"] < 0.05 else "tab:blue"
+        ax.errorbar(rate, i, xerr=[[rate - lo], [hi - rate]], fmt="o", color=colour, capsize=3)
+        ax.annotate(
+            f"p = {row['p_value']:.2g}", (hi, i), xytext=(5, -3), textcoords="offset points"
+        )
+    pooled = summary["pooled"]
+    d_lo, d_hi = (100 * v for v in pooled["ci95"])
+    ax.set_yticks(range(len(names)), names)
+    ax.set_ylim(len(names) - 0.4, -0.6)
+    ax.set_xlim(None, right + 0.22 * (right - 100 * low))
+    ax.set_xlabel(
+        "success rate (%) with 95% Wilson intervals\n"
+        "grey: the baseline and its interval; p: exact McNemar against it",
+        fontsize=8,
+    )
+    ax.set_title(
+        f"{title}\nmodels' mean minus baseline: {100 * pooled['mean_difference']:+.1f} points "
+        f"[{d_lo:+.1f}, {d_hi:+.1f}], p = {pooled['p_value']:.2g}",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--baseline", required=True, help="the baseline's results JSON")
@@ -83,6 +135,8 @@ def main(argv: list[str] | None = None) -> None:
         "--rows", nargs="+", required=True, help="NAME=PATH of each model's results JSON"
     )
     parser.add_argument("--out", required=True, help="Markdown file to write (JSON beside it)")
+    parser.add_argument("--plot", default=None, help="PNG of the rows against the baseline")
+    parser.add_argument("--title", default="", help="title of the plot")
     args = parser.parse_args(argv)
     rows = {}
     for item in args.rows:
@@ -95,6 +149,8 @@ def main(argv: list[str] | None = None) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(table)
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    if args.plot:
+        plot_spread(summary, args.title or out.stem, args.plot)
     print(table)
 
 

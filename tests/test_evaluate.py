@@ -113,7 +113,12 @@ def test_training_seed_spread_script_pairs_rows_by_scenario(tmp_path):
     one = write("one", [3, 2, 1, 0, 9], [s, c, s, s, s])
     two = write("two", [0, 1, 2, 3], [s, c, s, s])
     out = tmp_path / "spread.md"
-    module.main(["--baseline", base, "--rows", f"one={one}", f"two={two}", "--out", str(out)])
+    plot = tmp_path / "spread.png"
+    module.main(
+        ["--baseline", base, "--rows", f"one={one}", f"two={two}", "--out", str(out)]
+        + ["--plot", str(plot)]
+    )
+    assert plot.read_bytes()[:4] == b"\x89PNG"
     summary = json.loads(out.with_suffix(".json").read_text())
     assert summary["scenarios"] == 4
     assert summary["rows"]["one"]["a_only"] == 2 and summary["rows"]["one"]["b_only"] == 1
