@@ -2,9 +2,10 @@
 
 A Table II row measures one trained model; training runs of one recipe differ by several points
 (docs/raytold_attempts.md). This script puts the rows of several models (training seeds) side by
-side, each paired with the same baseline episodes, and adds the recipe-level test: per scenario,
-the models' mean success minus the baseline's, and the normal test of its mean
-(``evaluate.stats.paired_difference_over_seeds``).
+side, each paired with the same baseline episodes, and adds a test of the models together: per
+scenario, their mean success minus the baseline's, and the normal test of its mean
+(``evaluate.stats.paired_difference_over_seeds``; the models are taken as fixed, so this is not
+a test of the recipe over new training seeds).
 
     python experiments/training_seed_spread.py --baseline results/large/mppi.json \\
         --rows "seed 0 (shipped)=results/large/raytold_a0.1.json" \\
@@ -45,19 +46,28 @@ def spread_table(baseline: str | Path, rows: dict[str, str | Path]) -> tuple[str
     b = np.array([base[s] for s in scenarios])
     models = np.array([[run[s] for s in scenarios] for run in runs.values()])
     n = len(scenarios)
+    left_out = {
+        name: len(seeds) - n
+        for name, seeds in [("baseline", base), *runs.items()]
+        if len(seeds) > n
+    }
+    listed = ", ".join(f"{name} {count}" for name, count in left_out.items())
+    note = f"; left out, not in every file: {listed}" if left_out else ""
 
     def rate(x: np.ndarray) -> str:
         low, high = wilson_interval(int(x.sum()), n)
         return f"{100 * x.mean():.1f}% [{100 * low:.0f}, {100 * high:.0f}]"
 
     lines = [
-        f"Paired on {n} scenarios (seeds {scenarios[0]}–{scenarios[-1]}); baseline {rate(b)}.",
+        f"Paired on {n} scenarios (seeds {scenarios[0]}–{scenarios[-1]}){note}; "
+        f"baseline {rate(b)}.",
         "",
         "| model | success | vs baseline | p (exact McNemar) | only this model / only baseline |",
         "|---|---|---|---|---|",
     ]
     summary = {
         "scenarios": n,
+        "left_out": left_out,
         "baseline_success": float(b.mean()),
         "baseline_ci95": wilson_interval(int(b.sum()), n),
         "rows": {},
@@ -93,8 +103,9 @@ def plot_spread(summary: dict, title: str, path: str | Path) -> None:
     """Each model's success with its 95% interval, the baseline's as a band, and the models'
     mean difference with its interval in the legend."""
     names = list(summary["rows"])
-    fig, ax = plt.subplots(figsize=(6.4, 0.55 * len(names) + 1.6), dpi=120)
+    fig, ax = plt.subplots(figsize=(6.4, 0.55 * len(names) + 1.8), dpi=120)
     low, high = summary["baseline_ci95"]
+    b_rate = summary["baseline_success"]
     ax.axvspan(100 * low, 100 * high, color="0.88")
     ax.axvline(100 * summary["baseline_success"], color="0.4", lw=1)
     right = 100 * high
@@ -103,7 +114,10 @@ def plot_spread(summary: dict, title: str, path: str | Path) -> None:
         rate = 100 * row["success"]
         lo, hi = (100 * v for v in row["ci95"])
         right = max(right, hi)
-        colour = "tab:green" if row["p_value"] < 0.05 else "tab:blue"
+        significant = row["p_value"] < 0.05
+        colour = (
+            "tab:blue" if not significant else ("tab:green" if rate > 100 * b_rate else "tab:red")
+        )
         ax.errorbar(rate, i, xerr=[[rate - lo], [hi - rate]], fmt="o", color=colour, capsize=3)
         ax.annotate(
             f"p = {row['p_value']:.2g}", (hi, i), xytext=(5, -3), textcoords="offset points"
@@ -112,10 +126,11 @@ def plot_spread(summary: dict, title: str, path: str | Path) -> None:
     d_lo, d_hi = (100 * v for v in pooled["ci95"])
     ax.set_yticks(range(len(names)), names)
     ax.set_ylim(len(names) - 0.4, -0.6)
-    ax.set_xlim(None, right + 0.22 * (right - 100 * low))
+    ax.set_xlim(None, right + 0.3 * (right - 100 * low))
     ax.set_xlabel(
         "success rate (%) with 95% Wilson intervals\n"
-        "grey: the baseline and its interval; p: exact McNemar against it",
+        "grey: the baseline and its interval; p: exact McNemar against it\n"
+        "green / red: significantly better / worse than the baseline (p < 0.05)",
         fontsize=8,
     )
     ax.set_title(
@@ -143,6 +158,8 @@ def main(argv: list[str] | None = None) -> None:
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
             parser.error(f"--rows takes NAME=PATH, got {item!r}")
+        if name in rows:
+            parser.error(f"--rows names {name!r} twice")
         rows[name] = path
     table, summary = spread_table(args.baseline, rows)
     out = Path(args.out)

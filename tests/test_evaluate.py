@@ -120,7 +120,8 @@ def test_training_seed_spread_script_pairs_rows_by_scenario(tmp_path):
     )
     assert plot.read_bytes()[:4] == b"\x89PNG"
     summary = json.loads(out.with_suffix(".json").read_text())
-    assert summary["scenarios"] == 4
+    assert summary["scenarios"] == 4 and summary["left_out"] == {"one": 1}
+    assert "left out, not in every file: one 1" in out.read_text()
     assert summary["rows"]["one"]["a_only"] == 2 and summary["rows"]["one"]["b_only"] == 1
     assert summary["rows"]["two"]["a_only"] == 1 and summary["rows"]["two"]["b_only"] == 0
     assert summary["pooled"]["mean_difference"] == pytest.approx((1 + 0.5 - 0.5 + 0) / 4)

@@ -47,7 +47,8 @@ def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
 
 
 def paired_difference_over_seeds(method: np.ndarray, baseline: np.ndarray) -> dict[str, float]:
-    """Paired test of a training recipe (several trained models of it) against a baseline.
+    """Paired test of S trained models together (e.g. training seeds of a recipe) against a
+    baseline.
 
     ``method`` (S, N): success of each of S trained models (training seeds) on N scenarios;
     ``baseline`` (N,): the baseline's success on the same scenarios. Per scenario, d = the
@@ -56,7 +57,8 @@ def paired_difference_over_seeds(method: np.ndarray, baseline: np.ndarray) -> di
     (large-N) test of mean(d) = 0 with the standard error of the N paired differences.
 
     A sign test on d would be wrong for S > 1: with a baseline that usually succeeds, a single
-    failing model makes d negative, so d's median is below 0 even when the recipe is as good.
+    failing model makes d negative, so d < 0 is more likely than d > 0 even when the models
+    are exactly as good (success probability 0.8, S = 2: 0.288 against 0.192).
 
     It treats the S models as fixed: it tests these trained models together, not the spread a
     new training seed would add. Returns ``mean_difference`` (a fraction), its ``ci95``, the

@@ -296,10 +296,12 @@ def make_plan(
     ``params`` is the TOLD model's parameter pytree (ignored, may be None, for ``method="mppi"``);
     ``model_cfg`` is its ``TOLDConfig``, by default ``TOLDConfig()`` (the paper preset). The
     shipped model is the smaller ``cpu`` preset: pass the config ``told.load_params`` returns with
-    it. Parameters that do not fit ``model_cfg`` are refused with a ``ValueError`` when ``plan``
-    is first traced. ``plan`` is pure, jittable and vmappable over (state, key): one call is one
-    XLA program, the iterations and the horizon are ``lax.scan``s. A non-finite observation gives
-    a braking, zero-steer action and leaves the warm-start mean unchanged.
+    it. Parameters whose structure or shapes do not fit ``model_cfg`` are refused with a
+    ``ValueError`` when ``plan`` is first traced (settings that leave the shapes alone, such as
+    the activation, cannot be checked from the parameters). ``plan`` is pure, jittable and
+    vmappable over (state, key): one call is one XLA program, the iterations and the horizon are
+    ``lax.scan``s. A non-finite observation gives a braking, zero-steer action and leaves the
+    warm-start mean unchanged.
     """
     cfg = cfg or PlannerConfig()
     params_env = env_params or EnvParams()
@@ -307,7 +309,7 @@ def make_plan(
     if learned:
         from raytold_jax.told import TOLDConfig, check_params
 
-        model_cfg = model_cfg or TOLDConfig()
+        model_cfg = TOLDConfig() if model_cfg is None else model_cfg
         if not isinstance(model_cfg, TOLDConfig):
             raise TypeError(f"make_plan: model_cfg must be a TOLDConfig, got {type(model_cfg)}")
     propose = PROPOSERS[cfg.method](cfg, params_env, model_cfg)

@@ -103,9 +103,13 @@ def check_params(params: Params, cfg: TOLDConfig) -> None:
         "`params, model_cfg = raytold_jax.told.load_params(path)`"
     )
     if got_tree != want_tree:
+        got_paths = {jax.tree_util.keystr(path) for path, _ in got_leaves}
+        want_paths = {jax.tree_util.keystr(path) for path, _ in want_leaves}
+        missing, extra = sorted(want_paths - got_paths)[:3], sorted(got_paths - want_paths)[:3]
         raise ValueError(
-            f"TOLD parameters do not match the model config: expected the pytree {want_tree}, "
-            f"got {got_tree}; {hint}"
+            "TOLD parameters do not match the model config's structure: missing "
+            f"{missing or 'none'}, unexpected {extra or 'none'} (first 3 of each; plain dicts "
+            f"as init_params and load_params make); {hint}"
         )
     for (path, got), (_, want) in zip(got_leaves, want_leaves, strict=True):
         if tuple(jnp.shape(got)) != tuple(want.shape):
