@@ -26,6 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from raytold_jax.evaluate.stats import mcnemar_exact, paired_difference_over_seeds, wilson_interval
+from raytold_jax.evaluate.table import format_rate
 
 
 def successes_by_seed(path: str | Path) -> dict[int, bool]:
@@ -55,8 +56,7 @@ def spread_table(baseline: str | Path, rows: dict[str, str | Path]) -> tuple[str
     note = f"; left out, not in every file: {listed}" if left_out else ""
 
     def rate(x: np.ndarray) -> str:
-        low, high = wilson_interval(int(x.sum()), n)
-        return f"{100 * x.mean():.1f}% [{100 * low:.0f}, {100 * high:.0f}]"
+        return format_rate(x.mean(), wilson_interval(int(x.sum()), n))
 
     lines = [
         f"Paired on {n} scenarios (seeds {scenarios[0]}–{scenarios[-1]}){note}; "

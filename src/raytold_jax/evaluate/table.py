@@ -32,10 +32,14 @@ def load_results(folder: str | Path) -> dict[str, dict[str, Any]]:
     return dict(sorted(results.items(), key=lambda item: method_order(item[0])))
 
 
+def format_rate(rate: float, ci95: tuple[float, float]) -> str:
+    """A rate and its 95% interval as the tables write them: ``74.0% [65, 82]``."""
+    low, high = ci95
+    return f"{100 * rate:.1f}% [{100 * low:.0f}, {100 * high:.0f}]"
+
+
 def _rate(metrics: dict, key: str) -> str:
-    entry = metrics[key]
-    low, high = entry["ci95"]
-    return f"{100 * entry['rate']:.1f}% [{100 * low:.0f}, {100 * high:.0f}]"
+    return format_rate(metrics[key]["rate"], metrics[key]["ci95"])
 
 
 def _improvement(value: float, base: float, lower_is_better: bool = False) -> str:
