@@ -63,6 +63,10 @@ def main() -> None:
         "return_mean": float(realised.mean()),
         "pearson_real_vs_return": float(np.corrcoef(phi_real, realised)[0, 1]),
         "pearson_view_vs_return": float(np.corrcoef(phi_view, realised)[0, 1]),
+        # Least-squares slope of the return on Phi: the factor that makes Phi the best linear
+        # predictor of the return, i.e. the value's scale as the planner would need it.
+        "return_on_phi_slope_real": float(np.polyfit(phi_real, realised, 1)[0]),
+        "return_on_phi_slope_view": float(np.polyfit(phi_view, realised, 1)[0]),
         "scan_real": scan_stats(real, env_params),
         "scan_view": scan_stats(viewed, env_params),
     }

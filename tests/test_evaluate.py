@@ -249,6 +249,11 @@ def test_build_method_names_and_configs():
         build_method("cem")
     with pytest.raises(ValueError, match="alpha > 0"):
         build_method("seeded", 0.0)
+    scaled = build_method("raytold", 0.1, value_scale=1.5)
+    assert scaled.name == "raytold_a0.1_vs1.5" and scaled.config.value_scale == 1.5
+    assert "value ×1.5" in scaled.label
+    with pytest.raises(ValueError, match="value_scale"):
+        build_method("seeded", 0.1, value_scale=1.5)
 
 
 def test_results_folder_names_suites_and_seed_ranges(tmp_path):
@@ -256,3 +261,17 @@ def test_results_folder_names_suites_and_seed_ranges(tmp_path):
 
     assert results_folder(tmp_path, "large") == tmp_path / "large"
     assert results_folder(tmp_path, "paper", "100000:100200") == tmp_path / "seeds_100000-100200"
+
+
+def test_method_order_puts_variants_beside_their_alpha():
+    from raytold_jax.evaluate.table import method_order
+
+    names = ["policy", "raytold_a0.2", "raytold_a0.1_vs1.5", "mppi", "raytold_a0.1", "raytold_a0"]
+    assert sorted(names, key=method_order) == [
+        "mppi",
+        "raytold_a0",
+        "raytold_a0.1",
+        "raytold_a0.1_vs1.5",
+        "raytold_a0.2",
+        "policy",
+    ]

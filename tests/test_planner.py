@@ -197,6 +197,9 @@ def test_config_validation_names_the_field():
         ({"noise_std": (1.0, -1.0)}, "noise_std"),
         ({"value_heads": "max"}, "value_heads"),
         ({"value_heads": "min"}, "value_heads"),  # RAY-TOLD only
+        ({"method": "raytold", "value_scale": 0.0}, "value_scale"),
+        ({"method": "raytold", "value_scale": float("inf")}, "value_scale"),
+        ({"value_scale": 2.0}, "value_scale"),  # RAY-TOLD only
         ({"method": "latent", "use_terminal_value": False}, "use_terminal_value"),
         ({"method": "raytold", "use_terminal_value": "false"}, "use_terminal_value"),
         ({"policy_anchor": 1}, "policy_anchor"),

@@ -81,6 +81,12 @@ def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
         noisy, state, jax.random.PRNGKey(0)
     )
     assert not np.allclose(a_min, a_random)
+    # So does a rescaled value.
+    rescaled = PlannerConfig(method="raytold", alpha=0.0, value_scale=3.0, **SMALL)
+    a_scaled, _ = jax.jit(make_plan(rescaled, PARAMS, MODEL_CFG))(
+        noisy, state, jax.random.PRNGKey(0)
+    )
+    assert not np.allclose(a_scaled, a_random)
 
 
 @pytest.mark.parametrize("alpha", [0.1, 0.2, 0.5])

@@ -42,13 +42,21 @@ METHOD_CHOICES = ("mppi", "raytold", "seeded", "policy", "latent")
 
 
 def build_method(
-    method: str, alpha: float = 0.1, ckpt: str | None = None, env_params: EnvParams | None = None
+    method: str,
+    alpha: float = 0.1,
+    ckpt: str | None = None,
+    env_params: EnvParams | None = None,
+    value_scale: float = 1.0,
 ) -> Method:
     """``mppi`` (no model), ``raytold`` with mixture ratio ``alpha``, ``seeded`` (the ablation of
     RAY-TOLD without its terminal value: MPPI whose first floor(alpha K) samples are drawn around
     u^pi), ``policy`` (the policy prior alone) or ``latent`` (TD-MPC2-style MPPI in latent
-    space), all but the first with the model at ``ckpt`` (default: the shipped one)."""
+    space), all but the first with the model at ``ckpt`` (default: the shipped one).
+    ``value_scale`` != 1 rescales RAY-TOLD's terminal value (``PlannerConfig.value_scale``) and
+    is named in the method's file name and label."""
     env_params = env_params or EnvParams()
+    if value_scale != 1.0 and method != "raytold":
+        raise ValueError(f"value_scale changes RAY-TOLD's terminal value only, not {method!r}'s")
     if method == "mppi":
         cfg = PlannerConfig()
         return Method("mppi", "MPPI (Baseline)", make_plan(cfg, env_params), None, cfg, None)
@@ -63,8 +71,10 @@ def build_method(
         )
     params, model_cfg = load_params(path)
     if method == "raytold":
-        cfg = PlannerConfig(method="raytold", alpha=alpha)
+        cfg = PlannerConfig(method="raytold", alpha=alpha, value_scale=value_scale)
         name, label = f"raytold_a{alpha:g}", f"RAY-TOLD (α={alpha:g})"
+        if value_scale != 1.0:
+            name, label = f"{name}_vs{value_scale:g}", f"{label[:-1]}, value ×{value_scale:g})"
     elif method == "seeded":
         if alpha <= 0:
             raise ValueError("method 'seeded' needs alpha > 0: at alpha 0 it is plain MPPI")
@@ -165,6 +175,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--ckpt", default=None, help=f"model checkpoint (default {DEFAULT_CKPT})")
     parser.add_argument(
+        "--value-scale",
+        type=float,
+        default=1.0,
+        help="raytold only: factor on the terminal value, gamma^H * scale * Phi (default 1, "
+        "SPEC §2); the file is named raytold_a<alpha>_vs<scale>.json",
+    )
+    parser.add_argument(
         "--results",
         default="results",
         help="results root; writes RESULTS/<suite>/ (default results)",
@@ -172,7 +189,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     seeds = parse_seeds(args.suite, args.seeds)
     folder = results_folder(args.results, args.suite, args.seeds)
-    method = build_method(args.method, args.alpha, args.ckpt)
+    try:
+        method = build_method(args.method, args.alpha, args.ckpt, value_scale=args.value_scale)
+    except ValueError as err:
+        parser.error(str(err))
     result = evaluate(method, seeds, folder)
     m = result["metrics"]
     print(

@@ -14,11 +14,12 @@ BASELINE = "mppi"
 
 
 def method_order(name: str) -> tuple[int, float, str]:
-    """MPPI first, then RAY-TOLD by alpha, then everything else by name."""
+    """MPPI first, then RAY-TOLD by alpha (variants such as ``raytold_a0.1_vs1.5`` after their
+    alpha's plain row), then everything else by name."""
     if name == BASELINE:
         return (0, 0.0, name)
     if name.startswith("raytold_a"):
-        return (1, float(name.removeprefix("raytold_a")), name)
+        return (1, float(name.removeprefix("raytold_a").split("_")[0]), name)
     return (2, 0.0, name)
 
 

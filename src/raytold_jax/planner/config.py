@@ -48,6 +48,10 @@ class PlannerConfig:
       value_heads: how the terminal value Phi reduces the Q ensemble: "mean" of all heads
         (TD-MPC2's planning value) or their "min" (pessimistic where the heads disagree, as on
         terminal views unlike any training scan).
+      value_scale: factor on Phi in the rollout score, gamma^H * value_scale * Phi. 1 is SPEC §2.
+        The learned value is compressed against the returns the planner collects
+        (docs/raytold_attempts.md, "Is the value on the right scale?"); a factor fitted on
+        calibration seeds restores the scale. RAY-TOLD only.
       use_terminal_value: add gamma^H Phi to live RAY-TOLD rollouts (SPEC §2). False is an ablation,
         not RAY-TOLD: the policy samples alone, scored by the physics part only.
     """
@@ -68,6 +72,7 @@ class PlannerConfig:
     noise_correlation: float = 0.8
     policy_anchor: bool = False
     value_heads: str = "mean"
+    value_scale: float = 1.0
     use_terminal_value: bool = True
 
     def __post_init__(self) -> None:
@@ -108,10 +113,17 @@ class PlannerConfig:
             raise ValueError(
                 f"PlannerConfig.value_heads must be one of {VALUE_HEADS}, got {self.value_heads!r}"
             )
-        if self.method != "raytold" and (self.value_heads != "mean" or not self.use_terminal_value):
+        if not (math.isfinite(self.value_scale) and self.value_scale > 0):
             raise ValueError(
-                "PlannerConfig.value_heads and use_terminal_value change RAY-TOLD's terminal "
-                f"value only; leave them at their defaults for method={self.method!r}"
+                f"PlannerConfig.value_scale must be finite and > 0, got {self.value_scale!r}"
+            )
+        value_changed = (
+            self.value_heads != "mean" or self.value_scale != 1.0 or not self.use_terminal_value
+        )
+        if self.method != "raytold" and value_changed:
+            raise ValueError(
+                "PlannerConfig.value_heads, value_scale and use_terminal_value change RAY-TOLD's "
+                f"terminal value only; leave them at their defaults for method={self.method!r}"
             )
         if not (math.isfinite(self.inflation) and self.inflation > -0.4):
             raise ValueError(f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}")

@@ -238,6 +238,8 @@ def physics_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) 
             if use_model and cfg.use_terminal_value:
                 terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
                 live_value = terminal_value(params, terminal, model_cfg, cfg.value_heads)
+                if cfg.value_scale != 1.0:  # keeps SPEC's program unchanged at the default
+                    live_value = cfg.value_scale * live_value
             else:
                 live_value = jnp.zeros_like(returns)
             tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)

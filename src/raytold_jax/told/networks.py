@@ -89,13 +89,19 @@ def init_params(key: jax.Array, cfg: TOLDConfig) -> Params:
     return params
 
 
+@functools.cache
+def _expected_shapes(cfg: TOLDConfig) -> Params:
+    """The parameter pytree ``cfg`` builds, as shapes (built once per config: ~1 ms a trace)."""
+    return jax.eval_shape(init_params, jax.random.PRNGKey(0), cfg)
+
+
 def check_params(params: Params, cfg: TOLDConfig) -> None:
     """Raise ``ValueError`` unless ``params`` has the structure and shapes ``cfg`` builds.
 
     Works on arrays and on tracers (shapes are static), so a jitted planner can check its
     parameters while it traces, before a Dense layer fails on a matrix of the wrong size.
     """
-    expected = jax.eval_shape(init_params, jax.random.PRNGKey(0), cfg)
+    expected = _expected_shapes(cfg)
     got_leaves, got_tree = jax.tree_util.tree_flatten_with_path(params)
     want_leaves, want_tree = jax.tree_util.tree_flatten_with_path(expected)
     hint = (
