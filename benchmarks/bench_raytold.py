@@ -21,7 +21,9 @@ from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
 from raytold_jax.planner.latent import policy_sequence, terminal_value
 from raytold_jax.planner.mppi import terminal_observations
-from raytold_jax.told import load_params
+from raytold_jax.told import encode, load_params, policy_mean
+from raytold_jax.told.math import logits_to_value
+from raytold_jax.told.networks import normalize_action, q_logits_n
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import (  # noqa: E402
@@ -51,6 +53,14 @@ def cost_breakdown(
     terminal_obs = cast(final_egos)
     value = jax.jit(lambda o: terminal_value(model, o, model_cfg))
     unroll = jax.jit(lambda o: policy_sequence(model, o, cfg.horizon, model_cfg))
+    # The value's parts, each alone (separate calls: their sum exceeds the fused whole).
+    encoder = jax.jit(lambda o: encode(model, o, model_cfg))
+    latents = encoder(terminal_obs)
+    policy = jax.jit(lambda z: policy_mean(model, z, model_cfg))
+    actions = normalize_action(policy(latents), model_cfg)
+    q_heads = jax.jit(lambda z, a: q_logits_n(model["q"], z, a, model_cfg))
+    logits = q_heads(latents, actions)
+    decode = jax.jit(lambda q: logits_to_value(q, model_cfg))
     pieces = {
         f"scan cast at the K = {cfg.num_samples} rollout ends": (
             lambda: jax.block_until_ready(cast(final_egos)),
@@ -58,6 +68,22 @@ def cost_breakdown(
         ),
         f"encoder + policy + Q heads on K = {cfg.num_samples} terminal observations": (
             lambda: jax.block_until_ready(value(terminal_obs)),
+            cfg.iterations,
+        ),
+        "… of which the encoder h(x)": (
+            lambda: jax.block_until_ready(encoder(terminal_obs)),
+            cfg.iterations,
+        ),
+        "… of which the policy π(z)": (
+            lambda: jax.block_until_ready(policy(latents)),
+            cfg.iterations,
+        ),
+        f"… of which the {model_cfg.num_q} Q heads (logits)": (
+            lambda: jax.block_until_ready(q_heads(latents, actions)),
+            cfg.iterations,
+        ),
+        "… of which the two-hot decode of the Q logits": (
+            lambda: jax.block_until_ready(decode(logits)),
             cfg.iterations,
         ),
         f"u^π: policy unrolled H = {cfg.horizon} steps in latent space": (
@@ -71,7 +97,8 @@ def cost_breakdown(
         for name, (_, per_call) in pieces.items()
     ]
     return [
-        "Where the extra time goes (each piece jitted and timed alone, medians):",
+        "Where the extra time goes (each piece jitted and timed alone, medians; the parts of the"
+        " value pass are separate calls, so their sum exceeds the fused pass):",
         "",
         markdown_table(["piece", "one evaluation", "per plan call", "per plan"], rows),
     ]

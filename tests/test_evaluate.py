@@ -254,6 +254,10 @@ def test_build_method_names_and_configs():
     assert "value ×1.5" in scaled.label
     with pytest.raises(ValueError, match="value_scale"):
         build_method("seeded", 0.1, value_scale=1.5)
+    with pytest.raises(ValueError, match="value_scale"):
+        build_method("mppi", value_scale=1.5)
+    with pytest.raises(ValueError, match="unknown method"):
+        build_method("cem", value_scale=1.5)
 
 
 def test_results_folder_names_suites_and_seed_ranges(tmp_path):

@@ -196,10 +196,20 @@ def test_config_validation_names_the_field():
         ({"method": "raytold", "alpha": 1.5}, "alpha"),
         ({"noise_std": (1.0, -1.0)}, "noise_std"),
         ({"value_heads": "max"}, "value_heads"),
-        ({"value_heads": "min"}, "value_heads"),  # RAY-TOLD only
+        ({"value_heads": "min"}, r"PlannerConfig\.value_heads: RAY-TOLD"),  # RAY-TOLD only
         ({"method": "raytold", "value_scale": 0.0}, "value_scale"),
         ({"method": "raytold", "value_scale": float("inf")}, "value_scale"),
-        ({"value_scale": 2.0}, "value_scale"),  # RAY-TOLD only
+        ({"value_scale": 2.0}, r"PlannerConfig\.value_scale: RAY-TOLD"),  # RAY-TOLD only
+        ({"method": "raytold", "value_scale": True}, "value_scale"),
+        # Settings of the value that use_terminal_value=False would silently drop.
+        (
+            {"method": "raytold", "value_scale": 2.0, "use_terminal_value": False},
+            r"PlannerConfig\.value_scale: shapes",
+        ),
+        (
+            {"method": "raytold", "value_heads": "min", "use_terminal_value": False},
+            r"PlannerConfig\.value_heads: shapes",
+        ),
         ({"method": "latent", "use_terminal_value": False}, "use_terminal_value"),
         ({"method": "raytold", "use_terminal_value": "false"}, "use_terminal_value"),
         ({"policy_anchor": 1}, "policy_anchor"),

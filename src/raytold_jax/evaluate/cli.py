@@ -55,13 +55,13 @@ def build_method(
     ``value_scale`` != 1 rescales RAY-TOLD's terminal value (``PlannerConfig.value_scale``) and
     is named in the method's file name and label."""
     env_params = env_params or EnvParams()
+    if method not in METHOD_CHOICES:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHOD_CHOICES}")
     if value_scale != 1.0 and method != "raytold":
         raise ValueError(f"value_scale changes RAY-TOLD's terminal value only, not {method!r}'s")
     if method == "mppi":
         cfg = PlannerConfig()
         return Method("mppi", "MPPI (Baseline)", make_plan(cfg, env_params), None, cfg, None)
-    if method not in METHOD_CHOICES:
-        raise ValueError(f"unknown method {method!r}; choose one of {METHOD_CHOICES}")
     from raytold_jax.told import load_params
 
     path = ckpt or DEFAULT_CKPT

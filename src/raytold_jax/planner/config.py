@@ -113,17 +113,29 @@ class PlannerConfig:
             raise ValueError(
                 f"PlannerConfig.value_heads must be one of {VALUE_HEADS}, got {self.value_heads!r}"
             )
-        if not (math.isfinite(self.value_scale) and self.value_scale > 0):
-            raise ValueError(
-                f"PlannerConfig.value_scale must be finite and > 0, got {self.value_scale!r}"
+        scale = self.value_scale
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+            raise ValueError(f"PlannerConfig.value_scale must be a number, got {scale!r}")
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"PlannerConfig.value_scale must be finite and > 0, got {scale!r}")
+        value_settings = [
+            name
+            for name, changed in (
+                ("value_heads", self.value_heads != "mean"),
+                ("value_scale", scale != 1.0),
+                ("use_terminal_value", not self.use_terminal_value),
             )
-        value_changed = (
-            self.value_heads != "mean" or self.value_scale != 1.0 or not self.use_terminal_value
-        )
-        if self.method != "raytold" and value_changed:
+            if changed
+        ]
+        if self.method != "raytold" and value_settings:
             raise ValueError(
-                "PlannerConfig.value_heads, value_scale and use_terminal_value change RAY-TOLD's "
-                f"terminal value only; leave them at their defaults for method={self.method!r}"
+                f"PlannerConfig.{', '.join(value_settings)}: RAY-TOLD's terminal value only; "
+                f"leave at the default for method={self.method!r}"
+            )
+        if not self.use_terminal_value and len(value_settings) > 1:
+            raise ValueError(
+                f"PlannerConfig.{', '.join(value_settings[:-1])}: shapes the terminal value, "
+                "which use_terminal_value=False drops; leave at the default"
             )
         if not (math.isfinite(self.inflation) and self.inflation > -0.4):
             raise ValueError(f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}")
