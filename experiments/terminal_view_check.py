@@ -12,13 +12,15 @@ ended before the time limit only, as in ``value_check.py``).
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
-from value_check import discounted_returns, raytold_trace, raytold_trace_arguments
+from value_check import (
+    discounted_returns,
+    raytold_trace,
+    raytold_trace_arguments,
+    write_summary,
+)
 
 from raytold_jax.env import EnvParams, split_observation
 from raytold_jax.planner.hypotheses import planner_view
@@ -70,11 +72,7 @@ def main() -> None:
         "scan_real": scan_stats(real, env_params),
         "scan_view": scan_stats(viewed, env_params),
     }
-    print(json.dumps(summary, indent=2))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"wrote {out}")
+    write_summary(summary, args.out)
 
 
 if __name__ == "__main__":

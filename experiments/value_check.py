@@ -56,6 +56,15 @@ def raytold_trace_arguments(doc: str, out: str) -> argparse.Namespace:
     return args
 
 
+def write_summary(summary: dict, out: str | Path) -> None:
+    """Print a check's summary and write it as JSON to ``out``."""
+    print(json.dumps(summary, indent=2))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"wrote {out}")
+
+
 def raytold_trace(args: argparse.Namespace) -> tuple[Method, dict[str, np.ndarray]]:
     """RAY-TOLD (``args.alpha``, model ``args.ckpt``) and its closed-loop trace on the seeds."""
     method = build_method("raytold", args.alpha, args.ckpt)
