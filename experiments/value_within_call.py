@@ -3,13 +3,14 @@
     python experiments/value_within_call.py --out docs/value_within_call.json
 
 Along closed-loop RAY-TOLD episodes on calibration seeds (never the suites), every 5th live
-state is planned once more: K action sequences are drawn as in the first MPPI iteration (the
-first floor(alpha K) around u^pi, the rest around "keep going", AR(1) noise), rolled out against
-the scan's hypotheses, and each live rollout's end gets its view x_{k,H} and Phi, exactly as
-RAY-TOLD scores it. Within each call, Phi is regressed (standardised) on two features of the
-rollout's end: its distance to the goal, which a good value should follow, and the share of
-the view's beams that hit nothing, which is partly an artefact of the view (ground the scan at
-t did not see looks empty). The coefficients and rank correlations are averaged over calls.
+state is planned once more: K action sequences are drawn as in that call's first MPPI
+iteration (``sample_actions`` around u^pi and the call's own warm-start mean, with the anchors;
+only the key differs), rolled out against the scan's hypotheses, and each live rollout's end
+gets its view x_{k,H} and Phi, exactly as RAY-TOLD scores it. Within each call with enough live
+rollouts, Phi is regressed (all standardised) on two features of the rollout's end: its
+distance to the goal, which a good value should follow, and the share of the view's beams that
+hit nothing, which is partly an artefact of the view (ground the scan at t did not see looks
+empty). The coefficients and the rank correlations (ties averaged) are summarised over calls.
 """
 
 from __future__ import annotations
@@ -22,17 +23,40 @@ from value_check import raytold_trace, raytold_trace_arguments, write_summary
 from raytold_jax.env import EnvParams, split_observation
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
 from raytold_jax.planner.latent import policy_sequence, terminal_value
-from raytold_jax.planner.mppi import action_bounds, correlated_noise, rollout, terminal_observations
+from raytold_jax.planner.mppi import (
+    action_bounds,
+    anchor_sequences,
+    rollout,
+    sample_actions,
+    shift_mean,
+    terminal_observations,
+)
 
 STRIDE = 5
+MIN_LIVE = 20  # live rollouts a call needs for a within-call regression
 
 
-def ranks(x: np.ndarray) -> np.ndarray:
-    return np.argsort(np.argsort(x)).astype(float)
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks (0-based) of x (n,), tied values sharing their mean rank (as Spearman's rho needs:
+    the empty share only takes multiples of 1/60)."""
+    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+    first = np.cumsum(counts) - counts
+    return (first + 0.5 * (counts - 1))[inverse]
 
 
 def standardised(x: np.ndarray) -> np.ndarray:
+    """Zero mean, unit standard deviation."""
     return (x - x.mean()) / x.std()
+
+
+def spread(values: list[float]) -> dict[str, float]:
+    """Mean, median and share of positive values."""
+    v = np.asarray(values)
+    return {
+        "mean": float(v.mean()),
+        "median": float(np.median(v)),
+        "share_positive": float((v > 0).mean()),
+    }
 
 
 def main() -> None:
@@ -41,18 +65,13 @@ def main() -> None:
     method, trace = raytold_trace(args)
     cfg, model, model_cfg = method.config, method.params, method.model_cfg
     bounds = action_bounds(env_params)
-    around_policy = (jnp.arange(cfg.num_samples) < cfg.num_policy_samples)[:, None, None]
-    noise_std = jnp.asarray(cfg.noise_std, jnp.float32)
 
-    def one_call(obs: jax.Array, key: jax.Array) -> tuple[jax.Array, ...]:
+    def one_call(obs: jax.Array, warm_mean: jax.Array, key: jax.Array) -> tuple[jax.Array, ...]:
         ego, goal = obs[:4], obs[:2] + obs[4:6]
         hypotheses = hypotheses_from_observation(obs, env_params)
         u_pi = policy_sequence(model, obs, cfg.horizon, model_cfg)
-        noise = noise_std * correlated_noise(
-            key, cfg.num_samples, cfg.horizon, cfg.noise_correlation
-        )
-        centre = jnp.where(around_policy, u_pi, jnp.zeros_like(u_pi))
-        actions = jnp.clip(centre + noise, -bounds, bounds)
+        anchors = anchor_sequences(ego[3], cfg.horizon, env_params)
+        actions = sample_actions(shift_mean(warm_mean), u_pi, anchors, key, cfg, bounds)
         _, final, failed, _ = rollout(ego, goal, hypotheses, actions, cfg, env_params)
         views = terminal_observations(final, goal, hypotheses, cfg, env_params)
         phi = terminal_value(model, views, model_cfg, cfg.value_heads)
@@ -62,44 +81,46 @@ def main() -> None:
         return phi, empty, d_goal, ~failed
 
     batched = jax.jit(jax.vmap(one_call))
-    live = trace["live"]
-    t_idx, n_idx = np.nonzero(live[::STRIDE])
-    obs = jnp.asarray(trace["obs"][t_idx * STRIDE, n_idx])
+    t_idx, n_idx = np.nonzero(trace["live"][::STRIDE])
+    t_idx = t_idx * STRIDE
+    obs, warm = jnp.asarray(trace["obs"][t_idx, n_idx]), jnp.asarray(trace["mean"][t_idx, n_idx])
     keys = jax.random.split(jax.random.PRNGKey(0), len(t_idx))
-    phi, empty, d_goal, alive = (np.asarray(x) for x in batched(obs, keys))
+    phi, empty, d_goal, alive = (np.asarray(x) for x in batched(obs, warm, keys))
 
-    coef_goal, coef_empty, rho_goal, rho_empty = [], [], [], []
+    coef_goal, coef_empty, rho_goal, rho_empty, live_kept = [], [], [], [], []
+    too_few_live = no_spread = 0
     for i in range(len(t_idx)):
         keep = alive[i]
-        if keep.sum() < 20 or empty[i, keep].std() == 0 or d_goal[i, keep].std() == 0:
+        if keep.sum() < MIN_LIVE:
+            too_few_live += 1
             continue
+        if empty[i, keep].std() == 0 or d_goal[i, keep].std() == 0:
+            no_spread += 1
+            continue
+        live_kept.append(keep.sum())
         y = standardised(phi[i, keep])
         features = np.stack([standardised(d_goal[i, keep]), standardised(empty[i, keep])], 1)
         beta, *_ = np.linalg.lstsq(features, y, rcond=None)
         coef_goal.append(beta[0])
         coef_empty.append(beta[1])
-        rho_goal.append(np.corrcoef(ranks(phi[i, keep]), ranks(d_goal[i, keep]))[0, 1])
-        rho_empty.append(np.corrcoef(ranks(phi[i, keep]), ranks(empty[i, keep]))[0, 1])
-
-    def summary(values: list[float]) -> dict[str, float]:
-        v = np.asarray(values)
-        return {
-            "mean": float(v.mean()),
-            "median": float(np.median(v)),
-            "share_positive": float((v > 0).mean()),
-        }
+        phi_ranks = average_ranks(phi[i, keep])
+        rho_goal.append(np.corrcoef(phi_ranks, average_ranks(d_goal[i, keep]))[0, 1])
+        rho_empty.append(np.corrcoef(phi_ranks, average_ranks(empty[i, keep]))[0, 1])
 
     result = {
         "seeds": args.seeds,
         "ckpt": method.ckpt,
         "planner": method.label,
-        "calls": len(coef_goal),
-        "calls_skipped": int(len(t_idx) - len(coef_goal)),
-        "live_rollouts_per_call_mean": float(alive.sum(axis=1).mean()),
-        "coefficient_distance_to_goal": summary(coef_goal),
-        "coefficient_empty_share": summary(coef_empty),
-        "spearman_phi_distance_to_goal": summary(rho_goal),
-        "spearman_phi_empty_share": summary(rho_empty),
+        "calls_planned": len(t_idx),
+        "calls_used": len(coef_goal),
+        f"calls_skipped_fewer_than_{MIN_LIVE}_live": too_few_live,
+        "calls_skipped_no_spread": no_spread,
+        "live_rollouts_per_call_all_calls": float(alive.sum(axis=1).mean()),
+        "live_rollouts_per_call_used_calls": float(np.mean(live_kept)),
+        "coefficient_distance_to_goal": spread(coef_goal),
+        "coefficient_empty_share": spread(coef_empty),
+        "spearman_phi_distance_to_goal": spread(rho_goal),
+        "spearman_phi_empty_share": spread(rho_empty),
     }
     write_summary(result, args.out)
 

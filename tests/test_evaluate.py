@@ -219,6 +219,10 @@ def test_closed_loop_trace_agrees_with_run_episodes():
     episodes = run_episodes(plan, None, seeds, params, horizon=5, progress=False)
     trace = closed_loop_trace(plan, None, seeds, params, horizon=5)
     assert trace["obs"].shape == (40, 3, 186)
+    # The recorded warm start is the previous call's plan: zero at first, then what it chose.
+    assert trace["mean"].shape == (40, 3, 5, 2)
+    np.testing.assert_array_equal(trace["mean"][0], 0.0)
+    assert np.abs(trace["mean"][1]).max() > 0
     np.testing.assert_array_equal(trace["live"].sum(axis=0), episodes["steps"])
     # live is True up to and including each episode's last step, then False for good.
     assert np.all(trace["live"][1:] <= trace["live"][:-1])

@@ -197,8 +197,9 @@ def closed_loop_trace(
     (default: the episode limit), all in one jitted ``lax.scan``; finished episodes stop there.
 
     Returns (T, N, ...) numpy arrays: ``obs`` (the observation the planner saw before each step,
-    (T, N, 186)), ``reward``, ``terminated``, ``collision``, ``clearance`` (m, after the step)
-    and ``live`` (the episode had not ended before that step).
+    (T, N, 186)), ``mean`` (its warm-start mean before that call, (T, N, H, 2)), ``reward``,
+    ``terminated``, ``collision``, ``clearance`` (m, after the step) and ``live`` (the episode
+    had not ended before that step).
     """
     env_params = env_params or EnvParams()
     steps = env_params.max_steps if steps is None else steps
@@ -216,6 +217,7 @@ def closed_loop_trace(
         )
         record = {
             "obs": plan_state.obs,
+            "mean": plan_state.mean,
             "reward": reward,
             "terminated": info["terminated"],
             "collision": info["collision"],

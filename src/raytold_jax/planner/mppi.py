@@ -171,6 +171,34 @@ def mppi_weights(returns: jax.Array, temperature: float) -> jax.Array:
 ScoreFn = Callable[[jax.Array], jax.Array]
 
 
+def shift_mean(mean: jax.Array) -> jax.Array:
+    """The warm start (H, 2): last call's mean advanced one step, its last action repeated."""
+    return jnp.concatenate([mean[1:], mean[-1:]], axis=0)
+
+
+def sample_actions(
+    mean: jax.Array,
+    u_pi: jax.Array,
+    anchors: jax.Array,
+    key: jax.Array,
+    cfg: PlannerConfig,
+    bounds: jax.Array,
+) -> jax.Array:
+    """One MPPI iteration's K action sequences (K, H, 2), clipped to ``bounds``: the first
+    floor(alpha K) around ``u_pi`` (H, 2), the rest around ``mean`` (H, 2), with AR(1) noise;
+    with ``cfg.anchor_samples`` the last NUM_ANCHORS are the mean itself and ``anchors``."""
+    noise_std = jnp.asarray(cfg.noise_std, jnp.float32)
+    around_policy = (jnp.arange(cfg.num_samples) < cfg.num_policy_samples)[:, None, None]
+    noise = noise_std * correlated_noise(key, cfg.num_samples, cfg.horizon, cfg.noise_correlation)
+    if cfg.policy_anchor and cfg.num_policy_samples > 0:
+        noise = noise.at[0].set(0.0)
+    actions = jnp.clip(jnp.where(around_policy, u_pi, mean) + noise, -bounds, bounds)
+    if cfg.anchor_samples:
+        fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])
+        actions = actions.at[-NUM_ANCHORS:].set(fixed)
+    return actions
+
+
 def optimise(
     mean: jax.Array,
     u_pi: jax.Array,
@@ -186,19 +214,9 @@ def optimise(
     current mean; with ``cfg.anchor_samples`` the last NUM_ANCHORS are the mean itself and
     ``anchors`` (NUM_ANCHORS - 1, H, 2). ``score`` maps actions (K, H, 2) to returns (K,).
     """
-    noise_std = jnp.asarray(cfg.noise_std, jnp.float32)
-    around_policy = (jnp.arange(cfg.num_samples) < cfg.num_policy_samples)[:, None, None]
 
     def iteration(mean, iter_key):
-        noise = noise_std * correlated_noise(
-            iter_key, cfg.num_samples, cfg.horizon, cfg.noise_correlation
-        )
-        if cfg.policy_anchor and cfg.num_policy_samples > 0:
-            noise = noise.at[0].set(0.0)
-        actions = jnp.clip(jnp.where(around_policy, u_pi, mean) + noise, -bounds, bounds)
-        if cfg.anchor_samples:
-            fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])
-            actions = actions.at[-NUM_ANCHORS:].set(fixed)
+        actions = sample_actions(mean, u_pi, anchors, iter_key, cfg, bounds)
         weights = mppi_weights(score(actions), cfg.temperature)
         return jnp.einsum("k,khd->hd", weights, actions), None
 
@@ -321,8 +339,7 @@ def make_plan(
             check_params(params, model_cfg)
         obs_ok = jnp.all(jnp.isfinite(state.obs))
         obs = jnp.where(obs_ok, state.obs, 0.0)
-        shifted = jnp.concatenate([state.mean[1:], state.mean[-1:]], axis=0)
-        mean = propose(params, obs, shifted, key)
+        mean = propose(params, obs, shift_mean(state.mean), key)
         # sanitize_action turns the NaN of a bad observation into braking on the best speed known.
         safe_ego = jnp.nan_to_num(state.obs[:4], nan=0.0, posinf=0.0, neginf=0.0)
         action, _ = sanitize_action(jnp.where(obs_ok, mean[0], jnp.nan), safe_ego, params_env)
