@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 METHODS = ("mppi", "raytold", "policy", "latent")
 NUM_ANCHORS = 7  # the mean, braking, keep-going, reverse, throttle, full-lock left and right
@@ -114,7 +115,7 @@ class PlannerConfig:
                 f"PlannerConfig.value_heads must be one of {VALUE_HEADS}, got {self.value_heads!r}"
             )
         scale = self.value_scale
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+        if isinstance(scale, bool) or not isinstance(scale, numbers.Real):
             raise ValueError(f"PlannerConfig.value_scale must be a number, got {scale!r}")
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"PlannerConfig.value_scale must be finite and > 0, got {scale!r}")
