@@ -216,3 +216,5 @@ def test_config_validation_names_the_field():
     ):
         with pytest.raises(ValueError, match=field):
             PlannerConfig(**kwargs)
+    # Any real number is a scale, numpy scalars included.
+    assert PlannerConfig(method="raytold", value_scale=np.float32(1.5)).value_scale == 1.5
