@@ -140,8 +140,12 @@ def pairs(flags: str, count: int, repeats: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--repeats", type=int, default=9)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=9, help="timed repeats of 5 calls per child (default 9)"
+    )
     parser.add_argument(
         "--pairs",
         type=int,

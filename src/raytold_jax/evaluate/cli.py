@@ -58,7 +58,9 @@ def build_method(
     if method not in METHOD_CHOICES:
         raise ValueError(f"unknown method {method!r}; choose one of {METHOD_CHOICES}")
     if value_scale != 1.0 and method != "raytold":
-        raise ValueError(f"value_scale changes RAY-TOLD's terminal value only, not {method!r}'s")
+        raise ValueError(
+            f"value_scale changes RAY-TOLD's terminal value only; method {method!r} has none"
+        )
     if method == "mppi":
         cfg = PlannerConfig()
         return Method("mppi", "MPPI (Baseline)", make_plan(cfg, env_params), None, cfg, None)
