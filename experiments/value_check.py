@@ -56,6 +56,13 @@ def raytold_trace_arguments(doc: str, out: str) -> argparse.Namespace:
     return args
 
 
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks (0-based) of x (n,), tied values sharing their mean rank, as Spearman's rho needs."""
+    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+    first = np.cumsum(counts) - counts
+    return (first + 0.5 * (counts - 1))[inverse]
+
+
 def write_summary(summary: dict, out: str | Path) -> None:
     """Print a check's summary and write it as JSON to ``out``."""
     print(json.dumps(summary, indent=2))
@@ -108,9 +115,7 @@ def main() -> None:
         "episodes_used": int(ended.sum()),
         "states": int(keep.sum()),
         "pearson_r": float(np.corrcoef(realised, predicted)[0, 1]),
-        "spearman_r": float(
-            np.corrcoef(np.argsort(np.argsort(realised)), np.argsort(np.argsort(predicted)))[0, 1]
-        ),
+        "spearman_r": float(np.corrcoef(average_ranks(realised), average_ranks(predicted))[0, 1]),
         "fit_slope": float(slope),
         "fit_intercept": float(intercept),
         "realised_mean": float(realised.mean()),
@@ -124,7 +129,6 @@ def main() -> None:
         "return_otherwise": float(realised[~soon].mean()),
         "discounted_tail_weight": float(cfg.gamma**cfg.horizon),
     }
-    print(json.dumps(summary, indent=2))
     fig, ax = plt.subplots(figsize=(5.6, 5.0))
     ax.scatter(realised, predicted, s=3, alpha=0.3)
     lims = [min(realised.min(), predicted.min()), max(realised.max(), predicted.max())]
@@ -138,8 +142,8 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
-    out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"wrote {out} and {out.with_suffix('.json')}")
+    print(f"wrote {out}")
+    write_summary(summary, out.with_suffix(".json"))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from value_check import raytold_trace, raytold_trace_arguments, write_summary
+from value_check import average_ranks, raytold_trace, raytold_trace_arguments, write_summary
 
 from raytold_jax.env import EnvParams, split_observation
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
@@ -34,14 +34,6 @@ from raytold_jax.planner.mppi import (
 
 STRIDE = 5
 MIN_LIVE = 20  # live rollouts a call needs for a within-call regression
-
-
-def average_ranks(x: np.ndarray) -> np.ndarray:
-    """Ranks (0-based) of x (n,), tied values sharing their mean rank (as Spearman's rho needs:
-    the empty share only takes multiples of 1/60)."""
-    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
-    first = np.cumsum(counts) - counts
-    return (first + 0.5 * (counts - 1))[inverse]
 
 
 def standardised(x: np.ndarray) -> np.ndarray:

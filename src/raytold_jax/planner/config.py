@@ -133,9 +133,10 @@ class PlannerConfig:
                 f"PlannerConfig.{', '.join(value_settings)}: RAY-TOLD's terminal value only; "
                 f"leave at the default for method={self.method!r}"
             )
-        if not self.use_terminal_value and len(value_settings) > 1:
+        dropped = [name for name in value_settings if name != "use_terminal_value"]
+        if not self.use_terminal_value and dropped:
             raise ValueError(
-                f"PlannerConfig.{', '.join(value_settings[:-1])}: shapes the terminal value, "
+                f"PlannerConfig.{', '.join(dropped)}: shapes the terminal value, "
                 "which use_terminal_value=False drops; leave at the default"
             )
         if not (math.isfinite(self.inflation) and self.inflation > -0.4):

@@ -208,11 +208,9 @@ def optimise(
     cfg: PlannerConfig,
     bounds: jax.Array,
 ) -> jax.Array:
-    """M MPPI iterations (a ``lax.scan``) of Algorithm 1 around ``mean`` (H, 2).
-
-    The first floor(alpha K) samples are drawn around ``u_pi`` (H, 2), the rest around the
-    current mean; with ``cfg.anchor_samples`` the last NUM_ANCHORS are the mean itself and
-    ``anchors`` (NUM_ANCHORS - 1, H, 2). ``score`` maps actions (K, H, 2) to returns (K,).
+    """M MPPI iterations (a ``lax.scan``) of Algorithm 1 around ``mean`` (H, 2): each draws its
+    samples with ``sample_actions`` (around ``u_pi`` (H, 2) and the current mean, ``anchors``
+    (NUM_ANCHORS - 1, H, 2)), and ``score`` maps actions (K, H, 2) to returns (K,).
     """
 
     def iteration(mean, iter_key):
