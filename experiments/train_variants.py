@@ -9,6 +9,7 @@
     python experiments/train_variants.py utd4             # -> runs/variant_utd4
     python experiments/train_variants.py planner-view     # -> runs/variant_planner-view
     python experiments/train_variants.py planner-view-value  # -> runs/variant_planner-view-value
+    python experiments/train_variants.py planner-view-q      # -> runs/variant_planner-view-q
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. ``--seed N``
 trains the same variant from another training seed (-> runs/variant_<name>_seedN). Compare the
@@ -110,6 +111,17 @@ def planner_view_value() -> TrainConfig:
     )
 
 
+def planner_view_q() -> TrainConfig:
+    """``planner-view-value`` with the views' gradient kept out of the encoder
+    (``view_loss_trains_encoder`` False): only the Q heads learn from the views, so the encoder
+    the policy prior reads is trained on real scans alone. Tests whether the views reached the
+    policy prior (14% training success in ``planner-view-value``) through the shared encoder."""
+    base = planner_view_value()
+    return dataclasses.replace(
+        base, told=dataclasses.replace(base.told, view_loss_trains_encoder=False)
+    )
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -120,6 +132,7 @@ VARIANTS = {
     "utd4": utd4,
     "planner-view": planner_view,
     "planner-view-value": planner_view_value,
+    "planner-view-q": planner_view_q,
 }
 
 

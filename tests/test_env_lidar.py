@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from raytold_jax.env import EnvParams, cast_rays, clearance
-from raytold_jax.env.lidar import beam_angles
+from raytold_jax.env.lidar import _min_and_first_argmin, beam_angles
 
 N_DISCS = 8
 N_BEAMS = 60
@@ -240,6 +240,22 @@ def test_scan_vmaps_and_respects_beam_count(helpers):
         )
         np.testing.assert_allclose(ranges[b][~amb], ref_r[~amb], atol=1e-3)
         np.testing.assert_allclose(hit_vel[b][~amb], ref_v[~amb], atol=1e-6)
+
+
+def test_min_and_first_argmin_matches_argmin_with_ties_and_infinities():
+    """The scan's two-reduction argmin picks the first of tied columns, as ``jnp.argmin`` does,
+    on rows with ties, all-inf rows and a NaN row (index kept in bounds)."""
+    rng = np.random.default_rng(3)
+    dist = rng.integers(0, 4, (64, 60)).astype(np.float32)  # small integers: many ties
+    dist[rng.random((64, 60)) < 0.3] = np.inf
+    dist[5] = np.inf
+    dist[9, 17] = np.nan
+    best, first = (np.asarray(x) for x in jax.jit(_min_and_first_argmin)(jnp.asarray(dist)))
+    rows = np.arange(64) != 9
+    np.testing.assert_array_equal(best[rows], dist[rows].min(axis=1))
+    np.testing.assert_array_equal(first[rows], np.argmin(dist[rows], axis=1))
+    assert np.isnan(best[9]) and 0 <= first[9] < 60
+    assert first.dtype == np.int32
 
 
 @settings(max_examples=30, deadline=None)

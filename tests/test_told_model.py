@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -24,6 +25,7 @@ from raytold_jax.told import (
     td_target,
     update,
 )
+from raytold_jax.told.agent import MODEL_KEYS, _model_loss
 from raytold_jax.told.math import logits_to_value, soft_cross_entropy
 from raytold_jax.told.networks import (
     Q_HEAD_REDUCTIONS,
@@ -249,3 +251,46 @@ def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
     view_ce = jnp.mean(soft_cross_entropy(logits, targets[0], TINY))
     extra = weighted["value_loss"] - plain["value_loss"]
     np.testing.assert_allclose(extra, view_ce / h, rtol=1e-4)
+
+
+def test_view_loss_reaches_the_encoder_only_when_asked(env_obs):
+    """``view_loss_trains_encoder``: the views change the model loss's encoder gradient when
+    True and leave it as without views when False; the Q heads learn from them both ways."""
+    h, b = TINY.horizon, 8
+    batch = {
+        "obs": jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)]),
+        "action": jax.random.uniform(jax.random.key(2), (h, b, 2), minval=-1.0, maxval=1.0) * BOUND,
+        "reward": jnp.linspace(-100.0, 300.0, h * b).reshape(h, b),
+        "terminated": jnp.zeros((h, b)),
+        "valid": jnp.ones((h, b)),
+    }
+    viewed = {**batch, "view_obs": env_obs[::-1], "view_weight": jnp.ones(b)}
+    params = init_agent(jax.random.key(0), TINY).params
+    # The Q heads' output layers start at zero, which would block any gradient to the encoder.
+    leaves, tree = jax.tree.flatten(params["q"])
+    keys = jax.random.split(jax.random.key(4), len(leaves))
+    noisy = [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
+    params = {**params, "q": jax.tree.unflatten(tree, noisy)}
+    model_params = {k: params[k] for k in MODEL_KEYS}
+    frozen = dataclasses.replace(TINY, view_loss_trains_encoder=False)
+
+    @jax.jit
+    def grads():
+        def grad(batch, cfg):
+            loss = lambda m: _model_loss(m, params, batch, jax.random.key(3), cfg)[0]  # noqa: E731
+            return jax.grad(loss)(model_params)
+
+        return grad(batch, TINY), grad(viewed, TINY), grad(viewed, frozen)
+
+    def change(a, b, name):
+        """Largest relative change of module ``name``'s gradient from a to b."""
+        return max(
+            float(jnp.max(jnp.abs(x - y)) / (jnp.max(jnp.abs(x)) + 1e-12))
+            for x, y in zip(jax.tree.leaves(a[name]), jax.tree.leaves(b[name]), strict=True)
+        )
+
+    plain, trained, kept_out = grads()
+    # Separate programs may round differently in the last bits: hence tolerances, not equality.
+    assert change(plain, trained, "encoder") > 1e-2
+    assert change(plain, kept_out, "encoder") < 1e-5
+    assert change(plain, trained, "q") > 1e-2 and change(plain, kept_out, "q") > 1e-2

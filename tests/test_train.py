@@ -262,4 +262,8 @@ def test_planner_views_are_the_planners_terminal_observations():
         preset("smoke", planner_view_fraction=1.5)
     with pytest.raises(ValueError, match="buffer_capacity"):
         preset("smoke", planner_view_fraction=0.5, planner_view_steps=200)
+    frozen = dataclasses.replace(cfg.told, view_loss_trains_encoder=False)
+    with pytest.raises(ValueError, match="view_loss_trains_encoder"):
+        dataclasses.replace(cfg, told=frozen)  # views replace x_t: the flag would do nothing
+    dataclasses.replace(cfg, told=frozen, planner_view_value_only=True)
     assert loop.make_train(preset("smoke")).buffer.lookback == 0

@@ -62,13 +62,17 @@ def _min_and_first_argmin(dist: jax.Array) -> tuple[jax.Array, jax.Array]:
 
     Two plain reductions instead of argmin's (value, index) pair reduction, which XLA's CPU
     backend does not vectorise: this makes the whole scan 2-3x faster there (BENCHMARKS.md).
+    The column indices are reduced as float32 (exact up to 2^24 columns): XLA:CPU hands float
+    reductions to its vectorised reduction kernels but lowers an int32 minimum as a slower
+    two-stage reduce-window, which cost RAY-TOLD's terminal casts a quarter of their time.
     """
     n = dist.shape[-1]
     best = jnp.min(dist, axis=-1)
-    first = jnp.min(jnp.where(dist == best[:, None], jnp.arange(n), n), axis=-1)
+    columns = jnp.arange(n, dtype=jnp.float32)
+    first = jnp.min(jnp.where(dist == best[:, None], columns, float(n)), axis=-1)
     # Every row matches somewhere (an all-inf row matches everywhere); the clamp only keeps a
     # NaN row's index in bounds.
-    return best, jnp.minimum(first, n - 1)
+    return best, jnp.minimum(first.astype(jnp.int32), n - 1)
 
 
 def clearance(

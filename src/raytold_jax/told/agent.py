@@ -18,7 +18,8 @@ Batch layout (time-major, H = cfg.horizon, B = batch size), as ``train.buffer`` 
                                  view of it, ``train.loop``), and view_weight (B,) float where it
                                  exists; the value loss also fits Q(h(view), a_t) to the window's
                                  first TD target there (its mean over the views counts as much
-                                 as step 0), and no other loss sees it
+                                 as step 0), and no other loss sees it; it trains the encoder
+                                 too unless ``cfg.view_loss_trains_encoder`` is False
 """
 
 from __future__ import annotations
@@ -161,6 +162,8 @@ def _model_loss(
     value_loss = _weighted(jnp.mean(q_ce, axis=0), valid, cfg.rho)
     if "view_obs" in batch:
         z_view = encode(p, batch["view_obs"], cfg)
+        if not cfg.view_loss_trains_encoder:
+            z_view = jax.lax.stop_gradient(z_view)
         view_q = q_logits_n(p["q"], z_view, a_n[0], cfg)
         view_ce = jnp.mean(soft_cross_entropy(view_q, targets[0], cfg), axis=0)  # (B,)
         weight = batch["view_weight"] * valid[0]

@@ -59,6 +59,10 @@ class TOLDConfig:
     # buffer holds it, pi(z') where it does not (SARSA: Q is the value of whatever collected
     # the data, e.g. the hybrid planner).
     td_bootstrap: str = "policy"
+    # Planner views in the value loss (``TrainConfig.planner_view_value_only``): True, that loss
+    # trains the encoder as well as the Q heads; False, only the Q heads (the views' latents are
+    # taken without gradient), so the encoder the policy prior shares never learns from views.
+    view_loss_trains_encoder: bool = True
 
     def __post_init__(self) -> None:
         positive_ints = (
@@ -106,6 +110,11 @@ class TOLDConfig:
         if self.td_bootstrap not in TD_BOOTSTRAPS:
             raise ValueError(
                 f"TOLDConfig.td_bootstrap must be one of {TD_BOOTSTRAPS}, got {self.td_bootstrap!r}"
+            )
+        if not isinstance(self.view_loss_trains_encoder, bool):
+            raise ValueError(
+                "TOLDConfig.view_loss_trains_encoder must be a bool, got "
+                f"{self.view_loss_trains_encoder!r}"
             )
         if self.activation not in ACTIVATIONS:
             raise ValueError(

@@ -119,6 +119,12 @@ class TrainConfig:
                 "TrainConfig.planner_view_value_only must be a bool, got "
                 f"{self.planner_view_value_only!r}"
             )
+        views_in_value_loss = self.planner_view_fraction > 0 and self.planner_view_value_only
+        if not self.told.view_loss_trains_encoder and not views_in_value_loss:
+            raise ValueError(
+                "TrainConfig.told.view_loss_trains_encoder=False only acts on planner views in "
+                "the value loss: set planner_view_fraction > 0 and planner_view_value_only=True"
+            )
         rows_needed = max(self.told.horizon + self.lookback, self.seed_steps)
         if self.buffer_capacity // self.n_envs < rows_needed:
             raise ValueError(
