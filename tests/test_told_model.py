@@ -217,18 +217,24 @@ def test_update_overfits_a_fixed_small_batch(env_obs):
     assert int(agent.updates) == 150
 
 
-def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
-    """``view_obs``: weight 0 leaves every loss as without it; weight 1 adds to the value loss
-    exactly the views' mean Q cross-entropy against the first TD targets, divided by H (step
-    0's weight), and leaves the consistency and reward losses as they are."""
-    h, b = TINY.horizon, 8
-    batch = {
+def _window_batch(env_obs: jax.Array, h: int) -> dict:
+    """A training batch of windows over the B observations ``env_obs``, rolled in time."""
+    b = env_obs.shape[0]
+    return {
         "obs": jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)]),
         "action": jax.random.uniform(jax.random.key(2), (h, b, 2), minval=-1.0, maxval=1.0) * BOUND,
         "reward": jnp.linspace(-100.0, 300.0, h * b).reshape(h, b),
         "terminated": jnp.zeros((h, b)),
         "valid": jnp.ones((h, b)),
     }
+
+
+def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
+    """``view_obs``: weight 0 leaves every loss as without it; weight 1 adds to the value loss
+    exactly the views' mean Q cross-entropy against the first TD targets, divided by H (step
+    0's weight), and leaves the consistency and reward losses as they are."""
+    h, b = TINY.horizon, 8
+    batch = _window_batch(env_obs, h)
     views = env_obs[::-1]
     agent = init_agent(jax.random.key(0), TINY)
     key = jax.random.key(3)
@@ -257,13 +263,7 @@ def test_view_loss_reaches_the_encoder_only_when_asked(env_obs):
     """``view_loss_trains_encoder``: the views change the model loss's encoder gradient when
     True and leave it as without views when False; the Q heads learn from them both ways."""
     h, b = TINY.horizon, 8
-    batch = {
-        "obs": jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)]),
-        "action": jax.random.uniform(jax.random.key(2), (h, b, 2), minval=-1.0, maxval=1.0) * BOUND,
-        "reward": jnp.linspace(-100.0, 300.0, h * b).reshape(h, b),
-        "terminated": jnp.zeros((h, b)),
-        "valid": jnp.ones((h, b)),
-    }
+    batch = _window_batch(env_obs, h)
     viewed = {**batch, "view_obs": env_obs[::-1], "view_weight": jnp.ones(b)}
     params = init_agent(jax.random.key(0), TINY).params
     # The Q heads' output layers start at zero, which would block any gradient to the encoder.

@@ -63,8 +63,8 @@ def _min_and_first_argmin(dist: jax.Array) -> tuple[jax.Array, jax.Array]:
     Two plain reductions instead of argmin's (value, index) pair reduction, which XLA's CPU
     backend does not vectorise: this makes the whole scan 2-3x faster there (BENCHMARKS.md).
     The column indices are reduced as float32 (exact up to 2^24 columns): XLA:CPU hands float
-    reductions to its vectorised reduction kernels but lowers an int32 minimum as a slower
-    two-stage reduce-window, which cost RAY-TOLD's terminal casts a quarter of their time.
+    reductions to its vectorised kernels but lowers an int32 minimum as a slower two-stage
+    reduce-window (float32 makes RAY-TOLD's terminal casts ~13% faster, bit-identical).
     """
     n = dist.shape[-1]
     best = jnp.min(dist, axis=-1)
