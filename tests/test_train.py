@@ -265,5 +265,11 @@ def test_planner_views_are_the_planners_terminal_observations():
     frozen = dataclasses.replace(cfg.told, view_loss_trains_encoder=False)
     with pytest.raises(ValueError, match="view_loss_trains_encoder"):
         dataclasses.replace(cfg, told=frozen)  # views replace x_t: the flag would do nothing
+    with pytest.raises(ValueError, match="view_loss_trains_encoder"):
+        dataclasses.replace(
+            cfg, told=frozen, planner_view_fraction=0.0, planner_view_value_only=True
+        )
     dataclasses.replace(cfg, told=frozen, planner_view_value_only=True)
+    with pytest.raises(ValueError, match="must be a bool"):
+        dataclasses.replace(cfg.told, view_loss_trains_encoder=1)
     assert loop.make_train(preset("smoke")).buffer.lookback == 0

@@ -67,6 +67,8 @@ def _min_and_first_argmin(dist: jax.Array) -> tuple[jax.Array, jax.Array]:
     reduce-window (float32 makes RAY-TOLD's terminal casts ~13% faster, bit-identical).
     """
     n = dist.shape[-1]
+    if n > 2**24:
+        raise ValueError(f"_min_and_first_argmin: {n} columns exceed float32's exact integers")
     best = jnp.min(dist, axis=-1)
     columns = jnp.arange(n, dtype=jnp.float32)
     first = jnp.min(jnp.where(dist == best[:, None], columns, float(n)), axis=-1)

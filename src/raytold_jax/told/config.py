@@ -59,9 +59,9 @@ class TOLDConfig:
     # buffer holds it, pi(z') where it does not (SARSA: Q is the value of whatever collected
     # the data, e.g. the hybrid planner).
     td_bootstrap: str = "policy"
-    # Planner views in the value loss (``TrainConfig.planner_view_value_only``): True, that loss
-    # trains the encoder as well as the Q heads; False, only the Q heads (the views' latents are
-    # taken without gradient), so the encoder the policy prior shares never learns from views.
+    # Planner views in the value loss (``TrainConfig.planner_view_value_only``): True, the view
+    # term trains the encoder as well as the Q heads; False, only the Q heads (the views' latents
+    # are taken without gradient), so the encoder gets no gradient from the view term itself.
     view_loss_trains_encoder: bool = True
 
     def __post_init__(self) -> None:
