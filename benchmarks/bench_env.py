@@ -72,8 +72,8 @@ ratios, not the absolute figures):
   origin-inside-a-disc case handled once per scan instead of per pair. Later (2026-12-16) the
   "first index" reduction moved to float32 column indices (exact), since XLA:CPU lowers an
   int32 minimum as a slower two-stage reduce-window: bit-identical scans; RAY-TOLD's 256
-  terminal casts 0.85-0.87x, this 256-arena scan unchanged (1.00-1.05x), old and new code
-  interleaved in one process (docs/raytold_attempts.md, "Latency").
+  terminal casts 0.85-0.88x, this 256-arena scan 0.90-1.05x, old and new code interleaved in
+  one process (benchmarks/ab_lidar_index_dtype.py; docs/raytold_attempts.md, "Latency").
 - `social_force` (~1.1x alone): pair masks (`active_i & active_j & ~eye`) replaced by a per-disc
   strength and a per-row mask (an `eye` mask in the new form halved the fused kernel's speed);
   the x and y sums are one reduction over a stacked (2, N, N) array. Most of what remains is
