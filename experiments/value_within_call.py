@@ -21,15 +21,12 @@ import numpy as np
 from value_check import average_ranks, raytold_trace, raytold_trace_arguments, write_summary
 
 from raytold_jax.env import EnvParams, split_observation
-from raytold_jax.planner.hypotheses import hypotheses_from_observation
-from raytold_jax.planner.latent import policy_sequence, terminal_value
 from raytold_jax.planner.mppi import (
     action_bounds,
-    anchor_sequences,
-    rollout,
+    physics_scores,
+    proposal_setup,
     sample_actions,
     shift_mean,
-    terminal_observations,
 )
 
 STRIDE = 5
@@ -59,18 +56,15 @@ def main() -> None:
     bounds = action_bounds(env_params)
 
     def one_call(obs: jax.Array, warm_mean: jax.Array, key: jax.Array) -> tuple[jax.Array, ...]:
-        ego, goal = obs[:4], obs[:2] + obs[4:6]
-        hypotheses = hypotheses_from_observation(obs, env_params)
-        u_pi = policy_sequence(model, obs, cfg.horizon, model_cfg)
-        anchors = anchor_sequences(ego[3], cfg.horizon, env_params)
+        ego, goal, hypotheses, u_pi, anchors = proposal_setup(
+            model, obs, cfg, env_params, model_cfg
+        )
         actions = sample_actions(shift_mean(warm_mean), u_pi, anchors, key, cfg, bounds)
-        _, final, failed, _ = rollout(ego, goal, hypotheses, actions, cfg, env_params)
-        views = terminal_observations(final, goal, hypotheses, cfg, env_params)
-        phi = terminal_value(model, views, model_cfg, cfg.value_heads)
-        ranges = split_observation(views, env_params.n_beams)["ranges"]
+        _, parts = physics_scores(model, ego, goal, hypotheses, actions, cfg, env_params, model_cfg)
+        ranges = split_observation(parts["terminal_obs"], env_params.n_beams)["ranges"]
         empty = jnp.mean(ranges >= env_params.lidar_range, axis=-1)
-        d_goal = jnp.linalg.norm(goal - final[:, :2], axis=-1)
-        return phi, empty, d_goal, ~failed
+        d_goal = jnp.linalg.norm(goal - parts["final"][:, :2], axis=-1)
+        return parts["value"], empty, d_goal, ~parts["failed"]
 
     batched = jax.jit(jax.vmap(one_call))
     t_idx, n_idx = np.nonzero(trace["live"][::STRIDE])

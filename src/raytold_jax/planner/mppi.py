@@ -226,42 +226,76 @@ def optimise(
 Proposer = Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
+def proposal_setup(
+    params: Any, obs: jax.Array, cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any
+) -> tuple[jax.Array, jax.Array, Hypotheses, jax.Array, jax.Array]:
+    """What a physics plan call fixes before sampling, from the clean observation (obs_size,):
+    ego (4,), goal (2,), the scan's hypotheses, u^pi (H, 2; zeros unless RAY-TOLD) and the
+    anchors (NUM_ANCHORS - 1, H, 2)."""
+    ego = obs[:4]
+    goal = ego[:2] + obs[4:6]
+    hypotheses = hypotheses_from_observation(obs, params_env)
+    if cfg.method == "raytold":
+        from raytold_jax.planner.latent import policy_sequence
+
+        u_pi = policy_sequence(params, obs, cfg.horizon, model_cfg)
+    else:
+        u_pi = jnp.zeros((cfg.horizon, 2), jnp.float32)
+    anchors = anchor_sequences(ego[3], cfg.horizon, params_env)
+    return ego, goal, hypotheses, u_pi, anchors
+
+
+def physics_scores(
+    params: Any,
+    ego: jax.Array,
+    goal: jax.Array,
+    hypotheses: Hypotheses,
+    actions: jax.Array,
+    cfg: PlannerConfig,
+    params_env: EnvParams,
+    model_cfg: Any,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """The scores (K,) MPPI and RAY-TOLD rank actions (K, H, 2) by, and their parts: ``final``
+    ego (K, 4), ``failed`` (K,) and, for RAY-TOLD with its value, ``terminal_obs`` x_{k,H}
+    (K, obs_size) and ``value`` Phi (K,) before ``cfg.value_scale``."""
+    returns, final, failed, failure_reward = rollout(
+        ego, goal, hypotheses, actions, cfg, params_env
+    )
+    parts = {"final": final, "failed": failed}
+    # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so a
+    # collision is never worth more than avoiding it, whatever the learned value says; a live
+    # rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline and the
+    # ``use_terminal_value=False`` ablation).
+    if cfg.method == "raytold" and cfg.use_terminal_value:
+        from raytold_jax.planner.latent import terminal_value
+
+        parts["terminal_obs"] = terminal_observations(final, goal, hypotheses, cfg, params_env)
+        parts["value"] = terminal_value(params, parts["terminal_obs"], model_cfg, cfg.value_heads)
+        live_value = parts["value"]
+        if cfg.value_scale != 1.0:  # keeps SPEC's program unchanged at the default
+            live_value = cfg.value_scale * live_value
+    else:
+        live_value = jnp.zeros_like(returns)
+    tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)
+    return returns + cfg.gamma**cfg.horizon * tail, parts
+
+
 def physics_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) -> Proposer:
     """MPPI (``mppi``) and RAY-TOLD (``raytold``): physics rollouts against the hypotheses, plus
     for RAY-TOLD the policy mixture and the learned terminal value."""
     bounds = action_bounds(params_env)
-    use_model = cfg.method == "raytold"
-    if use_model:
-        from raytold_jax.planner.latent import policy_sequence, terminal_value
 
     def propose(params: Any, obs: jax.Array, mean: jax.Array, key: jax.Array) -> jax.Array:
-        ego = obs[:4]
-        goal = ego[:2] + obs[4:6]
-        hypotheses = hypotheses_from_observation(obs, params_env)
-        if use_model:
-            u_pi = policy_sequence(params, obs, cfg.horizon, model_cfg)
-        else:
-            u_pi = jnp.zeros_like(mean)
+        ego, goal, hypotheses, u_pi, anchors = proposal_setup(
+            params, obs, cfg, params_env, model_cfg
+        )
 
         def score(actions: jax.Array) -> jax.Array:
-            returns, final, failed, failure_reward = rollout(
-                ego, goal, hypotheses, actions, cfg, params_env
+            scores, _ = physics_scores(
+                params, ego, goal, hypotheses, actions, cfg, params_env, model_cfg
             )
-            # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so
-            # a collision is never worth more than avoiding it, whatever the learned value says;
-            # a live rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline
-            # and the ``use_terminal_value=False`` ablation).
-            if use_model and cfg.use_terminal_value:
-                terminal = terminal_observations(final, goal, hypotheses, cfg, params_env)
-                live_value = terminal_value(params, terminal, model_cfg, cfg.value_heads)
-                if cfg.value_scale != 1.0:  # keeps SPEC's program unchanged at the default
-                    live_value = cfg.value_scale * live_value
-            else:
-                live_value = jnp.zeros_like(returns)
-            tail = jnp.where(failed, failure_reward / (1.0 - cfg.gamma), live_value)
-            return returns + cfg.gamma**cfg.horizon * tail
+            return scores
 
-        anchors = anchor_sequences(ego[3], cfg.horizon, params_env)
         return optimise(mean, u_pi, anchors, score, key, cfg, bounds)
 
     return propose
