@@ -89,6 +89,7 @@ def empty_state(params: EnvParams, ego: tuple[float, float, float, float]) -> En
         waypoints=pos,
         active=jnp.zeros((n,), bool),
         step_count=jnp.int32(0),
+        heading_turns=jnp.int32(0),
     )
 
 

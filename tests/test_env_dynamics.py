@@ -114,10 +114,10 @@ def test_bicycle_broadcasts_over_batches():
 
 
 @pytest.mark.parametrize(
-    "bad", [[np.nan, 0.0], [0.0, np.nan], [np.inf, 0.1], [1.0, -np.inf], [np.nan, np.nan]]
+    "bad", [[np.nan, 0.0], [0.0, np.nan], [np.nan, np.inf], [-np.inf, np.nan], [np.nan, np.nan]]
 )
 @pytest.mark.parametrize("speed", [2.0, 0.1, 0.0, -1.0])
-def test_non_finite_action_brakes_with_zero_steer(bad, speed):
+def test_nan_action_brakes_with_zero_steer(bad, speed):
     ego = jnp.array([5.0, 0.0, 0.3, speed])
     clean, invalid = sanitize_action(jnp.array(bad, jnp.float32), ego, P)
     clean = np.asarray(clean)
@@ -147,6 +147,28 @@ def test_finite_action_is_clipped_to_the_box(raw, want):
     clean, invalid = sanitize_action(jnp.array(raw), jnp.array([1.0, 0.0, 0.0, 1.0]), P)
     assert not bool(invalid)
     np.testing.assert_allclose(np.asarray(clean), want, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("raw", "want"),
+    [
+        ([np.inf, 0.1], [P.accel_max, 0.1]),
+        ([1.0, -np.inf], [1.0, -P.steer_max]),
+        ([-np.inf, np.inf], [-P.accel_max, P.steer_max]),
+    ],
+)
+def test_infinite_action_is_clipped_like_any_other(raw, want):
+    """SPEC §1: the env clips what it is given; only a NaN, which has no clipped value, brakes."""
+    clean, invalid = sanitize_action(jnp.array(raw, jnp.float32), jnp.array([1.0, 0, 0, 2.0]), P)
+    assert not bool(invalid)
+    np.testing.assert_allclose(np.asarray(clean), want, rtol=1e-6)
+
+
+def test_list_action_is_accepted(params, arenas, jit_step, helpers):
+    state = helpers.take(arenas[1], 0)
+    from_list = jit_step(jax.random.PRNGKey(0), state, [1.0, 0.2], params)
+    from_array = jit_step(jax.random.PRNGKey(0), state, jnp.array([1.0, 0.2]), params)
+    np.testing.assert_array_equal(np.asarray(from_list[0]), np.asarray(from_array[0]))
 
 
 def test_nan_actions_never_poison_the_state(params, arenas, jit_step, helpers):

@@ -279,3 +279,26 @@ def test_autoreset_loop_flags(params, arenas, jit_vautoreset):
         assert np.isfinite(np.asarray(obs)).all() and np.isfinite(np.asarray(reward)).all()
         n_done += int(done.sum())
     assert n_done > 4  # episodes restarted and finished again
+
+
+@pytest.mark.parametrize("steer_sign", [1.0, -1.0])
+def test_observed_heading_integrates_without_wrapping(params, jit_step, helpers, steer_sign):
+    """SPEC §1's theta += v / L tan(delta) dt, unwrapped, over two full circles at full lock in an
+    empty arena (radius L = 2.5 m about the arena centre): the observation's heading follows the
+    float64 reference although the simulator keeps its own heading in [-pi, pi)."""
+    speed, steer = 2.0, steer_sign * params.steer_max
+    state = helpers.empty_state(params, (10.0, -steer_sign * params.wheelbase, 0.0, speed))
+    reference = 0.0
+    seen = []
+    for t in range(160):  # 160 * 0.08 rad = 12.8 rad, past two full turns
+        obs, state, _, _, _ = jit_step(
+            jax.random.PRNGKey(t), state, jnp.array([0.0, steer]), params
+        )
+        reference += speed / params.wheelbase * np.tan(steer) * params.dt
+        seen.append(float(obs[2]))
+        assert float(obs[2]) == pytest.approx(reference, abs=1e-4)
+    assert abs(seen[-1]) > 4 * np.pi
+    assert int(state.heading_turns) == int(steer_sign) * 2
+    assert -np.pi <= float(state.ego[2]) < np.pi
+    # observe() reports the same heading as step()'s observation.
+    assert float(observe(state, params)[2]) == pytest.approx(seen[-1], abs=1e-6)

@@ -55,7 +55,8 @@ def test_wilson_interval_known_values():
     low, high = wilson_interval(5, 10)
     assert low == pytest.approx(0.2366, abs=1e-4) and high == pytest.approx(0.7634, abs=1e-4)
     low, high = wilson_interval(0, 100)
-    assert low == pytest.approx(0.0, abs=1e-12) and high == pytest.approx(0.0370, abs=1e-4)
+    assert low == 0.0 and high == pytest.approx(0.0370, abs=1e-4)  # exactly 0 at no successes
+    assert wilson_interval(100, 100)[1] == 1.0
     low, high = wilson_interval(89, 100)
     assert low == pytest.approx(0.8137, abs=1e-3) and high == pytest.approx(0.9375, abs=1e-3)
     with pytest.raises(ValueError):
@@ -283,3 +284,11 @@ def test_method_order_puts_variants_beside_their_alpha():
         "raytold_a0.2",
         "policy",
     ]
+
+
+def test_the_package_exports_its_tools():
+    import raytold_jax.evaluate as evaluate
+
+    for name in evaluate.__all__:
+        assert callable(getattr(evaluate, name)) or name == "SUITES", name
+    assert evaluate.SUITES["paper"] == (0, 100)

@@ -51,6 +51,7 @@ def hand_made_state(
         waypoints=jnp.asarray(pos + 100.0 * vel),
         active=jnp.asarray(active),
         step_count=jnp.int32(0),
+        heading_turns=jnp.int32(0),
     )
 
 
@@ -213,6 +214,8 @@ def test_config_validation_names_the_field():
         ({"method": "latent", "use_terminal_value": False}, "use_terminal_value"),
         ({"method": "raytold", "use_terminal_value": "false"}, "use_terminal_value"),
         ({"policy_anchor": 1}, "policy_anchor"),
+        ({"method": "raytold", "alpha": True}, "alpha"),
+        ({"method": "raytold", "alpha": "0.1"}, "alpha"),
     ):
         with pytest.raises(ValueError, match=field):
             PlannerConfig(**kwargs)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,7 +18,7 @@ from raytold_jax.planner import (
     terminal_observations,
 )
 from raytold_jax.planner.mppi import optimise
-from raytold_jax.told import init_params
+from raytold_jax.told import TOLDConfig, init_params
 from raytold_jax.told.normalize import normalize_observation
 from raytold_jax.train.config import preset
 
@@ -193,9 +195,9 @@ def test_model_only_methods_run_and_vmap(scene, model_params, method):
 
 
 def test_raytold_refuses_parameters_that_do_not_fit_its_model_config(model_params):
-    # Without model_cfg the planner expects the paper preset; the small test model is refused
-    # with a message that names the mismatched layer, before any Dense layer fails.
-    plan = make_plan(PlannerConfig(method="raytold", alpha=0.1, **SMALL), PARAMS)
+    # Given the paper preset's config, the small test model is refused with a message that
+    # names the mismatched layer, before any Dense layer fails.
+    plan = make_plan(PlannerConfig(method="raytold", alpha=0.1, **SMALL), PARAMS, TOLDConfig())
     state = init_plan_state(jnp.zeros(186), PlannerConfig(**SMALL))
     with pytest.raises(ValueError, match=r"TOLD parameter .* has shape .*load_params"):
         jax.eval_shape(plan, model_params, state, jax.random.PRNGKey(0))
@@ -222,3 +224,49 @@ def test_policy_anchor_scores_u_pi_itself():
     second = (mean, u_pi, args[2], lambda a: jnp.where(jnp.arange(a.shape[0]) == 1, 0.0, -1e9))
     noisy = optimise(*second, jax.random.PRNGKey(0), cfg.replace(policy_anchor=True), bounds)
     assert not np.allclose(noisy, u_pi, atol=1e-2)
+
+
+@pytest.mark.parametrize(
+    ("num_samples", "alpha", "anchors"),
+    [(256, 0.1, 7), (256, 1.0, 0), (10, 0.3, 6), (4, 0.0, 3), (1, 0.0, 0), (8, 0.9, 0)],
+)
+def test_anchors_fit_whatever_room_the_mean_leaves(num_samples, alpha, anchors, scene):
+    """Every K and alpha in [0, 1] is a valid config: the noise-free anchors shrink to leave one
+    noisy sample around the mean (none at alpha = 1), and the first floor(alpha K) samples stay
+    the policy's."""
+    cfg = PlannerConfig(method="raytold", alpha=alpha, num_samples=num_samples, horizon=5)
+    assert cfg.num_anchor_samples == anchors
+    assert cfg.num_policy_samples + anchors <= num_samples
+    obs, _ = scene
+    plan = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))
+    params = init_params(jax.random.PRNGKey(0), MODEL_CFG)
+    action, _ = plan(params, init_plan_state(obs, cfg), jax.random.PRNGKey(0))
+    assert np.all(np.isfinite(np.asarray(action)))
+
+
+def test_make_plan_finds_the_preset_of_its_parameters(scene, model_params):
+    """make_plan(cfg) alone (SPEC §2's signature) serves a preset's model: the config is the
+    preset whose parameter shapes fit, and it plans exactly as with the config given."""
+    obs, _ = scene
+    cfg = PlannerConfig(method="raytold", alpha=0.25, **SMALL)
+    state = init_plan_state(obs, cfg)
+    key = jax.random.PRNGKey(3)
+    found = jax.jit(make_plan(cfg, PARAMS))(model_params, state, key)
+    given = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))(model_params, state, key)
+    np.testing.assert_array_equal(np.asarray(found[0]), np.asarray(given[0]))
+    custom = dataclasses.replace(MODEL_CFG, hidden_dim=24)
+    with pytest.raises(ValueError, match="fit none of the model presets"):
+        jax.jit(make_plan(cfg, PARAMS))(init_params(jax.random.PRNGKey(0), custom), state, key)
+
+
+def test_a_nan_warm_start_restarts_from_zeros(scene, model_params):
+    obs, _ = scene
+    cfg = PlannerConfig(**SMALL)
+    plan = jax.jit(make_plan(cfg, PARAMS))
+    state = init_plan_state(obs, cfg)
+    key = jax.random.PRNGKey(0)
+    clean_action, clean_state = plan(None, state, key)
+    poisoned = state.replace(mean=state.mean.at[3].set(jnp.nan))
+    action, next_state = plan(None, poisoned, key)
+    np.testing.assert_array_equal(np.asarray(action), np.asarray(clean_action))
+    assert np.all(np.isfinite(np.asarray(next_state.mean)))

@@ -97,6 +97,10 @@ def test_smoke_trains_end_to_end_then_resumes(tmp_path, capsys):
     assert rows[-1]["env_steps"] == 40 * cfg.n_envs and rows[-1]["updates"] == 30
     assert checkpoint_manager(tmp_path).all_steps() == [20, 40]
 
+    # A run killed after logging step 50 but before checkpointing it: its row is dropped when
+    # the next run resumes from step 40 and logs step 50 again.
+    with (tmp_path / loop.METRICS_FILE).open("a") as log:
+        log.write(json.dumps({**rows[-1], "step": 50}) + "\n")
     # A second run in the same directory resumes from the last checkpoint and goes on counting.
     summary = loop.train(cfg, tmp_path, progress=False)
     assert "resumed from step 40" in capsys.readouterr().out

@@ -10,7 +10,12 @@ from raytold_jax.env.environment import (
     step_autoreset,
 )
 from raytold_jax.env.lidar import cast_rays, clearance
-from raytold_jax.env.observation import build_observation, goal_of, split_observation
+from raytold_jax.env.observation import (
+    build_observation,
+    goal_of,
+    observed_ego,
+    split_observation,
+)
 from raytold_jax.env.reward import REWARD_TERMS, reward_terms, total_reward
 from raytold_jax.env.types import EnvParams, EnvState
 
@@ -26,6 +31,7 @@ __all__ = [
     "crowd_step",
     "goal_of",
     "observe",
+    "observed_ego",
     "out_of_bounds",
     "reset",
     "reward_terms",

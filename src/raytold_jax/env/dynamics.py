@@ -16,12 +16,15 @@ def wrap_angle(angle: jax.Array) -> jax.Array:
 def sanitize_action(
     action: jax.Array, ego: jax.Array, params: EnvParams
 ) -> tuple[jax.Array, jax.Array]:
-    """Clip ``action = [accel m/s^2, steer rad]`` to its box; replace a non-finite one by braking.
+    """Clip ``action = [accel m/s^2, steer rad]`` to its box (±inf included); replace a NaN one
+    by braking.
 
-    A NaN/inf action becomes full braking towards standstill (|accel| <= accel_max, never past
-    zero speed) with zero steer. Returns ``(clean_action (2,), was_invalid ())``.
+    ``action`` is any array-like of 2 floats. An action with a NaN component cannot be clipped:
+    it becomes full braking towards standstill (|accel| <= accel_max, never past zero speed)
+    with zero steer. Returns ``(clean_action (2,), was_invalid ())``.
     """
-    invalid = ~jnp.all(jnp.isfinite(action))
+    action = jnp.asarray(action, ego.dtype)
+    invalid = jnp.any(jnp.isnan(action))
     brake = jnp.stack(
         [jnp.clip(-ego[3] / params.dt, -params.accel_max, params.accel_max), jnp.zeros_like(ego[3])]
     )

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from raytold_jax.env.dynamics import bicycle_step, crowd_step, sanitize_action
 from raytold_jax.env.generator import sample_state
 from raytold_jax.env.lidar import clearance
-from raytold_jax.env.observation import build_observation, goal_of, scan
+from raytold_jax.env.observation import build_observation, goal_of, observed_ego, scan
 from raytold_jax.env.reward import reward_terms, total_reward
 from raytold_jax.env.types import EnvParams, EnvState
 
@@ -22,11 +22,14 @@ OUTCOMES = ("success", "collision", "out_of_bounds", "timeout")
 def observe(state: EnvState, params: EnvParams) -> jax.Array:
     """The 186-float observation of ``state``."""
     ranges, hit_velocities = scan(state, params)
-    return build_observation(state.ego, goal_of(params), ranges, hit_velocities)
+    return build_observation(observed_ego(state), goal_of(params), ranges, hit_velocities)
 
 
-def reset(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-    """Start an episode. Returns ``(obs (obs_size,), state)``."""
+def reset(key: jax.Array, params: EnvParams | None = None) -> tuple[jax.Array, EnvState]:
+    """Start an episode (``params`` defaults to ``EnvParams()``, as in ``step``).
+
+    Returns ``(obs (params.obs_size,) = (186,) by default, state)``."""
+    params = EnvParams() if params is None else params
     state = sample_state(key, params)
     return observe(state, params), state
 
@@ -38,9 +41,9 @@ def out_of_bounds(position: jax.Array, params: EnvParams) -> jax.Array:
 
 
 def step(
-    key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+    key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict]:
-    """Advance one dt. ``action`` (2,) = [accel m/s^2, steer rad] (clipped; NaN/inf -> brake).
+    """Advance one dt. ``action`` (2,) = [accel m/s^2, steer rad] (clipped; NaN -> brake).
 
     Returns ``(obs, state, reward, done, info)``. ``info`` holds boolean ``success``,
     ``collision``, ``out_of_bounds``, ``timeout`` (exactly one is true when ``done``; priority
@@ -49,8 +52,14 @@ def step(
     ``invalid_action``, the exact ``clearance`` in m, ``d_obs`` (min LiDAR range) and
     ``reward_terms`` (the six terms).
     """
+    params = EnvParams() if params is None else params
     action, invalid = sanitize_action(action, state.ego, params)
     ego = bicycle_step(state.ego, action, params)
+    # bicycle_step keeps the heading in [-pi, pi); a step turns far less than pi, so a jump of
+    # about 2 pi is a wrap: count it (+1 for a wrap from pi to -pi, turning counter-clockwise).
+    turns = state.heading_turns + jnp.round((state.ego[2] - ego[2]) / (2.0 * jnp.pi)).astype(
+        jnp.int32
+    )
     pos, vel, waypoints = crowd_step(
         key,
         state.obstacle_pos,
@@ -66,10 +75,11 @@ def step(
         obstacle_vel=vel,
         waypoints=waypoints,
         step_count=state.step_count + 1,
+        heading_turns=turns,
     )
     ranges, hit_velocities = scan(state, params)
     goal = goal_of(params)
-    obs = build_observation(ego, goal, ranges, hit_velocities)
+    obs = build_observation(observed_ego(state), goal, ranges, hit_velocities)
     d_obs = jnp.min(ranges)
     terms = reward_terms(ego, goal, d_obs, params.collision_distance, params.goal_radius)
 
@@ -95,7 +105,7 @@ def step(
 
 
 def step_autoreset(
-    key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+    key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict]:
     """``step``, then a fresh episode where it ended. ``info["terminal_obs"]`` is the observation
     reached by the step (before any reset); the returned ``obs`` is the next episode's first."""

@@ -71,4 +71,5 @@ def sample_state(key: jax.Array, params: EnvParams) -> EnvState:
         waypoints=sample_in_arena(k_wp, n, params),
         active=active,
         step_count=jnp.int32(0),
+        heading_turns=jnp.int32(0),
     )

@@ -29,6 +29,13 @@ def build_observation(
     return jnp.concatenate([ego, goal - ego[:2], ranges, hit_velocities.reshape(-1)])
 
 
+def observed_ego(state: EnvState) -> jax.Array:
+    """The ego part of x_t (4,): ``state.ego`` with SPEC §1's unwrapped heading,
+    ``heading + 2 pi * heading_turns`` rad (exactly ``state.ego`` before any full turn)."""
+    turned = state.ego[2] + 2.0 * jnp.pi * state.heading_turns
+    return state.ego.at[2].set(jnp.where(state.heading_turns == 0, state.ego[2], turned))
+
+
 def split_observation(obs: jax.Array, n_beams: int) -> dict[str, jax.Array]:
     """Inverse of ``build_observation`` for an (..., 6 + 3B) observation."""
     return {

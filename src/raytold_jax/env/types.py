@@ -166,9 +166,14 @@ class EnvState:
     """One episode's full simulator state (the planners never see it, only the observation).
 
     Shapes for ``n_slots = N``:
-      ego (4,): [x, y, heading, speed] in m, m, rad (wrapped to [-pi, pi)), m/s.
+      ego (4,): [x, y, heading, speed] in m, m, rad (kept in [-pi, pi)), m/s.
       obstacle_pos (N, 2) m; obstacle_vel (N, 2) m/s, world frame; obstacle_pref_speed (N,) m/s;
-      waypoints (N, 2) m; active (N,) bool; step_count () int32, steps taken in this episode.
+      waypoints (N, 2) m; active (N,) bool; step_count () int32, steps taken in this episode;
+      heading_turns () int32, net full turns the heading has made (counter-clockwise positive).
+
+    SPEC §1's heading integrates without wrapping, and the observation reports it so:
+    ``heading + 2 pi * heading_turns`` (``observation.observed_ego``). The simulator steps the
+    heading within [-pi, pi), where float32 resolves it finely however long the car circles.
     """
 
     ego: jax.Array
@@ -178,3 +183,4 @@ class EnvState:
     waypoints: jax.Array
     active: jax.Array
     step_count: jax.Array
+    heading_turns: jax.Array

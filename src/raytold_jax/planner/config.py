@@ -39,7 +39,9 @@ class PlannerConfig:
       anchor_samples: replace the last NUM_ANCHORS samples by noise-free sequences: the current
         mean, braking to a stop, keep-going (zero acceleration, straight), full reverse, full
         throttle and full-lock arcs at constant speed, so that following the plan, stopping,
-        backing away and the sharpest turns are always evaluated exactly (SPEC §6).
+        backing away and the sharpest turns are always evaluated exactly (SPEC §6). Where the
+        samples around the mean are too few, only the first ``num_anchor_samples`` of these are
+        used, so that one noisy sample remains (none at alpha = 1).
       noise_correlation: beta of AR(1) noise over the horizon, eps_t = beta eps_{t-1} +
         sqrt(1 - beta^2) eta_t (same per-step variance); 0 is the paper's white noise. Correlated
         noise turns into whole arcs instead of a jitter that averages out over 3 s.
@@ -91,16 +93,12 @@ class PlannerConfig:
             raise ValueError(
                 f"PlannerConfig.noise_std must be two finite values >= 0, got {self.noise_std!r}"
             )
+        if isinstance(self.alpha, bool) or not isinstance(self.alpha, numbers.Real):
+            raise ValueError(f"PlannerConfig.alpha must be a number in [0, 1], got {self.alpha!r}")
         if not 0.0 <= self.alpha <= 1.0:
             raise ValueError(f"PlannerConfig.alpha must be in [0, 1], got {self.alpha!r}")
         if self.alpha > 0 and self.method not in ("raytold", "latent"):
             raise ValueError("PlannerConfig.alpha > 0 needs method='raytold' or 'latent'")
-        if self.anchor_samples and self.num_samples - self.num_policy_samples < NUM_ANCHORS + 1:
-            raise ValueError(
-                f"PlannerConfig.num_samples ({self.num_samples}) leaves fewer than "
-                f"{NUM_ANCHORS + 1} samples around the mean after floor(alpha * K) policy samples "
-                "and the anchors; raise num_samples or lower alpha"
-            )
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(
                 f"PlannerConfig.noise_correlation must be in [0, 1), got {self.noise_correlation!r}"
@@ -146,6 +144,15 @@ class PlannerConfig:
     def num_policy_samples(self) -> int:
         """floor(alpha * K): samples drawn around the policy's action sequence."""
         return int(math.floor(self.alpha * self.num_samples + 1e-9))
+
+    @property
+    def num_anchor_samples(self) -> int:
+        """How many of the last samples are the noise-free anchors: NUM_ANCHORS, or as many of
+        them (in the order listed under ``anchor_samples``) as leave one noisy sample around the
+        mean; 0 without ``anchor_samples`` or when no sample is drawn around the mean."""
+        if not self.anchor_samples:
+            return 0
+        return max(0, min(NUM_ANCHORS, self.num_samples - self.num_policy_samples - 1))
 
     def replace(self, **changes) -> PlannerConfig:
         return dataclasses.replace(self, **changes)

@@ -186,16 +186,20 @@ def sample_actions(
 ) -> jax.Array:
     """One MPPI iteration's K action sequences (K, H, 2), clipped to ``bounds``: the first
     floor(alpha K) around ``u_pi`` (H, 2), the rest around ``mean`` (H, 2), with AR(1) noise;
-    with ``cfg.anchor_samples`` the last NUM_ANCHORS are the mean itself and ``anchors``."""
+    with ``cfg.anchor_samples`` the last ``cfg.num_anchor_samples`` are the mean itself and
+    ``anchors`` (NUM_ANCHORS in all, fewer when K - floor(alpha K) is small)."""
     noise_std = jnp.asarray(cfg.noise_std, jnp.float32)
     around_policy = (jnp.arange(cfg.num_samples) < cfg.num_policy_samples)[:, None, None]
     noise = noise_std * correlated_noise(key, cfg.num_samples, cfg.horizon, cfg.noise_correlation)
     if cfg.policy_anchor and cfg.num_policy_samples > 0:
         noise = noise.at[0].set(0.0)
     actions = jnp.clip(jnp.where(around_policy, u_pi, mean) + noise, -bounds, bounds)
-    if cfg.anchor_samples:
+    num_fixed = cfg.num_anchor_samples
+    if num_fixed:
         fixed = jnp.concatenate([jnp.clip(mean, -bounds, bounds)[None], anchors])
-        actions = actions.at[-NUM_ANCHORS:].set(fixed)
+        if num_fixed < NUM_ANCHORS:
+            fixed = fixed[:num_fixed]
+        actions = actions.at[-num_fixed:].set(fixed)
     return actions
 
 
@@ -263,8 +267,11 @@ def physics_scores(
     )
     parts = {"final": final, "failed": failed}
     # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so a
-    # collision is never worth more than avoiding it, whatever the learned value says; a live
-    # rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline and the
+    # collision is worth less than avoiding it while the learned value stays above the crash
+    # step's reward / (1 - gamma), -13 000 or below (Phi stays within a few hundred in practice)
+    # -- except a crash inside the goal region, whose step keeps the +300 goal term: a known
+    # defect, kept because fixing it changes every committed plan (README, "Known limits"). A
+    # live rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline and the
     # ``use_terminal_value=False`` ablation).
     if cfg.method == "raytold" and cfg.use_terminal_value:
         from raytold_jax.planner.latent import terminal_value
@@ -346,11 +353,13 @@ def make_plan(
     """Build ``plan(params, state, key) -> (action (2,), state)``.
 
     ``params`` is the TOLD model's parameter pytree (ignored, may be None, for ``method="mppi"``);
-    ``model_cfg`` is its ``TOLDConfig``, by default ``TOLDConfig()`` (the paper preset). The
-    shipped model is the smaller ``cpu`` preset: pass the config ``told.load_params`` returns with
-    it. Parameters whose structure or shapes do not fit ``model_cfg`` are refused with a
-    ``ValueError`` when ``plan`` is first traced (settings that leave the shapes alone, such as
-    the activation, cannot be checked from the parameters). ``plan`` is pure, jittable and
+    ``model_cfg`` is its ``TOLDConfig``. Left out, it is the model preset (paper, cpu, smoke:
+    ``told.MODEL_PRESETS``) whose shapes the parameters have, found when ``plan`` is traced, so
+    ``make_plan(cfg)`` serves the shipped model (cpu preset) and any preset's ``make train`` run;
+    a model of another config needs its config, as ``told.load_params`` returns it. Parameters
+    whose structure or shapes do not fit ``model_cfg`` are refused with a ``ValueError`` when
+    ``plan`` is first traced (settings that leave the shapes alone, such as the activation,
+    cannot be checked from the parameters). ``plan`` is pure, jittable and
     vmappable over (state, key): one call is one XLA program, the iterations and the horizon are
     ``lax.scan``s. A non-finite observation gives a braking, zero-steer action and leaves the
     warm-start mean unchanged.
@@ -359,19 +368,22 @@ def make_plan(
     params_env = env_params or EnvParams()
     learned = cfg.method != "mppi"
     if learned:
-        from raytold_jax.told import TOLDConfig, check_params
+        from raytold_jax.told import TOLDConfig, check_params, model_config_of
 
-        model_cfg = TOLDConfig() if model_cfg is None else model_cfg
-        if not isinstance(model_cfg, TOLDConfig):
+        if model_cfg is not None and not isinstance(model_cfg, TOLDConfig):
             raise TypeError(f"make_plan: model_cfg must be a TOLDConfig, got {type(model_cfg)}")
-    propose = PROPOSERS[cfg.method](cfg, params_env, model_cfg)
 
     def plan(params: Any, state: PlanState, key: jax.Array) -> tuple[jax.Array, PlanState]:
-        if learned:
-            check_params(params, model_cfg)
+        model = model_cfg
+        if learned:  # Python-level, while tracing: shapes are static
+            model = model_config_of(params) if model_cfg is None else model_cfg
+            check_params(params, model)
+        propose = PROPOSERS[cfg.method](cfg, params_env, model)
         obs_ok = jnp.all(jnp.isfinite(state.obs))
         obs = jnp.where(obs_ok, state.obs, 0.0)
-        mean = propose(params, obs, shift_mean(state.mean), key)
+        # A non-finite warm start (a caller's) restarts from zeros rather than braking forever.
+        warm = jnp.where(jnp.isfinite(state.mean), state.mean, 0.0)
+        mean = propose(params, obs, shift_mean(warm), key)
         # sanitize_action turns the NaN of a bad observation into braking on the best speed known.
         safe_ego = jnp.nan_to_num(state.obs[:4], nan=0.0, posinf=0.0, neginf=0.0)
         action, _ = sanitize_action(jnp.where(obs_ok, mean[0], jnp.nan), safe_ego, params_env)

@@ -1,18 +1,19 @@
 """The TOLD latent model (SPEC §3): networks, losses and the jitted update.
 
 Public API (the planner's): ``TOLDConfig``, ``encode``, ``latent_step``, ``predict_reward``,
-``q_value``, ``policy_mean``, ``policy_sample``, ``init_params``, ``check_params`` and
-``load_params``. Actions are in env units ([accel m/s^2, steer rad]) at this interface; see
-``networks`` for the normalisation.
+``q_value``, ``policy_mean``, ``policy_sample``, ``init_params``, ``check_params``,
+``model_config_of`` and ``load_params``. Actions are in env units ([accel m/s^2, steer rad])
+at this interface; see ``networks`` for the normalisation.
 """
 
 from raytold_jax.told.agent import AgentState, init_agent, td_target, update
-from raytold_jax.told.config import TOLDConfig
+from raytold_jax.told.config import MODEL_PRESETS, TOLDConfig
 from raytold_jax.told.networks import (
     check_params,
     encode,
     init_params,
     latent_step,
+    model_config_of,
     policy_mean,
     policy_sample,
     predict_reward,
@@ -20,6 +21,7 @@ from raytold_jax.told.networks import (
 )
 
 __all__ = [
+    "MODEL_PRESETS",
     "AgentState",
     "TOLDConfig",
     "check_params",
@@ -28,6 +30,7 @@ __all__ = [
     "init_params",
     "latent_step",
     "load_params",
+    "model_config_of",
     "policy_mean",
     "policy_sample",
     "predict_reward",

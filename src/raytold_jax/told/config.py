@@ -167,3 +167,15 @@ class TOLDConfig:
             raise ValueError(f"TOLDConfig has no field(s) {sorted(unknown)}")
         tuples = {"arena_x", "arena_y", "action_scale"}
         return cls(**{k: tuple(v) if k in tuples else v for k, v in data.items()})
+
+
+# The model part of each training preset (``train.config.PRESETS``), by name. ``make_plan``
+# without a model config uses the one whose parameter shapes fit the parameters it is given.
+MODEL_PRESETS: dict[str, TOLDConfig] = {
+    "paper": TOLDConfig(),
+    # SiLU instead of Mish (5x cheaper on XLA:CPU), smaller MLPs, 2 Q heads: the shipped model's.
+    "cpu": TOLDConfig(hidden_dim=256, encoder_dim=256, num_q=2, activation="silu", lr=3e-4),
+    "smoke": TOLDConfig(
+        latent_dim=16, hidden_dim=32, encoder_dim=32, num_q=2, num_bins=21, activation="silu"
+    ),
+}

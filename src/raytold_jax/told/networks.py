@@ -22,7 +22,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from raytold_jax.told.config import TOLDConfig
+from raytold_jax.told.config import MODEL_PRESETS, TOLDConfig
 from raytold_jax.told.math import logits_to_value, simnorm
 from raytold_jax.told.normalize import feature_dim, normalize_observation
 
@@ -126,6 +126,24 @@ def check_params(params: Params, cfg: TOLDConfig) -> None:
                 f"num_bins={cfg.num_bins}) gives "
                 f"{tuple(want.shape)}; {hint}"
             )
+
+
+def model_config_of(params: Params) -> TOLDConfig:
+    """The model preset (``MODEL_PRESETS``: paper, cpu, smoke) whose structure and shapes
+    ``params`` has. Raises ``ValueError`` when none fits (a custom config has to be passed
+    explicitly). Works on tracers too. Shapes cannot tell activations apart, but the presets
+    differ in their sizes, so each preset's parameters match only their own preset."""
+    for cfg in MODEL_PRESETS.values():
+        try:
+            check_params(params, cfg)
+        except ValueError:
+            continue
+        return cfg
+    raise ValueError(
+        f"TOLD parameters fit none of the model presets {sorted(MODEL_PRESETS)}: pass the "
+        "TOLDConfig they were made with, e.g. `params, model_cfg = "
+        "raytold_jax.told.load_params(path)`"
+    )
 
 
 def _apply(cfg: TOLDConfig, name: str, module_params: Params, x: jax.Array) -> jax.Array:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 from raytold_jax.env import EnvParams
 from raytold_jax.planner.config import PlannerConfig, paper_config
-from raytold_jax.told.config import TOLDConfig
+from raytold_jax.told.config import MODEL_PRESETS, TOLDConfig
 
 BEHAVIOURS = ("policy", "planner")
 # Fields that only say how long to run and how often to report; a resumed run may change them.
@@ -207,11 +207,10 @@ def _paper() -> TrainConfig:
 
 
 def _cpu() -> TrainConfig:
-    # Sized for <= 60 min on a 2-core CPU (see BENCHMARKS.md): smaller MLPs, SiLU instead of Mish
-    # (5x cheaper on XLA:CPU), 2 Q heads, 16 envs, one update per step.
-    told = TOLDConfig(hidden_dim=256, encoder_dim=256, num_q=2, activation="silu", lr=3e-4)
+    # Sized for <= 60 min on a 2-core CPU (see BENCHMARKS.md): the cpu model preset (smaller
+    # MLPs, SiLU, 2 Q heads), 16 envs, one update per step.
     return TrainConfig(
-        told=told,
+        told=MODEL_PRESETS["cpu"],
         n_envs=16,
         batch_size=128,
         buffer_capacity=50_000,
@@ -227,11 +226,8 @@ def _cpu() -> TrainConfig:
 
 def _smoke() -> TrainConfig:
     # Under a minute end to end: tiny networks, a few envs, a few dozen steps.
-    told = TOLDConfig(
-        latent_dim=16, hidden_dim=32, encoder_dim=32, num_q=2, num_bins=21, activation="silu"
-    )
     return TrainConfig(
-        told=told,
+        told=MODEL_PRESETS["smoke"],
         n_envs=4,
         batch_size=16,
         buffer_capacity=400,

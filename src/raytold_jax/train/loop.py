@@ -265,6 +265,17 @@ def _summarise(history: list[tuple[dict, bool]], n_envs: int, wall: float) -> di
 LOSS_KEYS = ("consistency_loss", "reward_loss", "value_loss", "policy_loss", "model_loss")
 
 
+def _drop_metrics_after(path: Path, step: int) -> None:
+    """Keep the metrics rows of steps up to ``step``: a run resumed from the checkpoint of
+    ``step`` logs the later ones again."""
+    if not path.exists():
+        return
+    rows = [row for row in path.read_text().splitlines() if row.strip()]
+    kept = [row for row in rows if json.loads(row).get("step", 0) <= step]
+    if len(kept) < len(rows):
+        path.write_text("".join(row + "\n" for row in kept))
+
+
 def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) training in ``run_dir`` until ``cfg.total_steps``; returns the last
     logged metrics. Writes ``RUN_DIR/metrics.jsonl`` and checkpoints every ``ckpt_every`` steps.
@@ -306,6 +317,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
             carry, _ = step_fn(carry, step < cfg.seed_steps, False)
             env_steps += cfg.n_envs
 
+    if resumed:
+        _drop_metrics_after(run_dir / METRICS_FILE, step)
     last_good = manager.latest_step()
     summary: dict[str, Any] = {}
     history: list[tuple[dict, bool]] = []
