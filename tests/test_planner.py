@@ -186,6 +186,26 @@ def test_collisions_are_absorbing():
     assert float(ret[0]) < float(ret[1])
 
 
+def test_crash_inside_goal_region_scores_below_stopping_there():
+    # An obstacle sits inside the goal disc: driving on into it must score below stopping in the
+    # disc before it, horizon tail included (the crash step used to keep its +300 goal term).
+    from raytold_jax.planner.mppi import physics_scores
+
+    state = hand_made_state([[19.5, 0.0]], ego=(17.8, 0.0, 0.0, 1.0))
+    obs = observe(state, PARAMS)
+    hyp = hypotheses_from_observation(obs, PARAMS)
+    goal = jnp.array([19.0, 0.0])
+    on = jnp.zeros((1, CFG.horizon, 2))  # 1 m/s on: in the disc after 0.5 s, crashes at 1.4 s
+    stop = on.at[:, 8:12, 0].set(-2.5)  # on for 0.8 s, then stop in the disc, short of it
+    actions = jnp.concatenate([on, stop])
+    scores, parts = physics_scores(None, obs[:4], goal, hyp, actions, CFG, PARAMS, None)
+    final = parts["final"]
+    assert bool(parts["failed"][0]) and not bool(parts["failed"][1])
+    for k in (0, 1):  # both end inside the goal disc
+        assert float(jnp.linalg.norm(final[k, :2] - goal)) < PARAMS.goal_radius
+    assert float(scores[0]) < float(scores[1])
+
+
 def test_config_validation_names_the_field():
     for kwargs, field in (
         ({"num_samples": 0}, "num_samples"),

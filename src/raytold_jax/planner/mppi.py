@@ -109,7 +109,8 @@ def rollout(
     ``reward_terms`` on each predicted state, with d_obs the clearance to the hypotheses
     (inflated by ``cfg.inflation``) predicted to that step; leaving the arena scores as a
     collision (d_obs = 0). Failures are absorbing: from the first failing step the ego stays where
-    it is and every later step scores as that step.
+    it is and every later step scores as that step, which is scored at zero speed and without
+    the goal bonus.
 
     Returns (discounted return over H (K,), final ego (K, 4), failed (K,), failing step's
     reward (K,)).
@@ -126,10 +127,12 @@ def rollout(
         d_obs = jnp.minimum(d_obs, params.lidar_range)
         d_obs = jnp.where(out_of_bounds(proposed[:, :2], params), 0.0, d_obs)
         fails_now = ~failed & (d_obs < params.collision_distance)
-        # A crash stops the car: the failing state is scored at zero speed, so that no speed or
-        # progress bonus makes running into an obstacle look better than braking before it.
+        # A crash stops the car: the failing state is scored at zero speed and without the goal
+        # bonus, so that no speed, progress or goal term makes running into an obstacle (inside
+        # the goal region too) look better than braking before it; later steps repeat it.
         proposed = proposed.at[:, 3].set(jnp.where(fails_now, 0.0, proposed[:, 3]))
         terms = reward_terms(proposed, goal, d_obs, params.collision_distance, params.goal_radius)
+        terms["goal"] = jnp.where(fails_now, 0.0, terms["goal"])
         reward = jnp.where(failed, failure_reward, total_reward(terms))
         state = jnp.where(failed[:, None], state, proposed)
         failure_reward = jnp.where(failed, failure_reward, reward)
@@ -268,10 +271,9 @@ def physics_scores(
     parts = {"final": final, "failed": failed}
     # Beyond the horizon a failed rollout keeps scoring as its failing step forever, so a
     # collision is worth less than avoiding it while the learned value stays above the crash
-    # step's reward / (1 - gamma), -13 000 or below (Phi stays within a few hundred in practice)
-    # -- except a crash inside the goal region, whose step keeps the +300 goal term: a known
-    # defect, kept because fixing it changes every committed plan (README, "Known limits"). A
-    # live rollout gets the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline and the
+    # step's reward / (1 - gamma), -13 000 or below (Phi stays within a few hundred in practice;
+    # the crash step has no goal, speed or progress bonus, see ``rollout``). A live rollout gets
+    # the learned value C(h(x_H), pi(h(x_H))) (zero for the baseline and the
     # ``use_terminal_value=False`` ablation).
     if cfg.method == "raytold" and cfg.use_terminal_value:
         from raytold_jax.planner.latent import terminal_value
