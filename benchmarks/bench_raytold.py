@@ -120,8 +120,8 @@ def eval_times() -> list[str]:
         lines.append(
             f"`make reproduce`, `{suite}` suite: {sum(walls.values()) / 60:.0f} min for "
             f"{len(walls)} rows, as recorded in `results/{suite}/*.json` (minutes: {detail}). "
-            "Rows were often run two at a time on the 2 cores, so each took about twice what it "
-            "would alone.\n"
+            "Each is its own run's time: a row run beside another job on the 2 cores takes up "
+            "to about twice what it takes alone.\n"
         )
     return lines
 

@@ -7,8 +7,9 @@ scenario, their mean success minus the baseline's, and the normal test of its me
 (``evaluate.stats.paired_difference_over_seeds``; the models are taken as fixed, so this is not
 a test of the recipe over new training seeds).
 
-    python experiments/training_seed_spread.py --baseline results/large/mppi.json \\
-        --rows "seed 0 (shipped)=results/large/raytold_a0.1.json" \\
+    python experiments/training_seed_spread.py \\
+        --baseline results/training_seeds/cpu-seed0/large/mppi.json \\
+        --rows "seed 0 (shipped)=results/training_seeds/cpu-seed0/large/raytold_a0.1.json" \\
                "seed 1=results/training_seeds/cpu-seed1/large/raytold_a0.1.json" \\
         --out results/training_seeds/large.md
 """
