@@ -17,6 +17,7 @@ from raytold_jax.planner import (
     rollout,
 )
 from raytold_jax.planner import observe as plan_observe
+from raytold_jax.planner.mppi import physics_scores
 
 CFG = PlannerConfig()
 PARAMS = EnvParams()
@@ -189,8 +190,6 @@ def test_collisions_are_absorbing():
 def test_crash_inside_goal_region_scores_below_stopping_there():
     # An obstacle sits inside the goal disc: driving on into it must score below stopping in the
     # disc before it, horizon tail included (the crash step used to keep its +300 goal term).
-    from raytold_jax.planner.mppi import physics_scores
-
     state = hand_made_state([[19.5, 0.0]], ego=(17.8, 0.0, 0.0, 1.0))
     obs = observe(state, PARAMS)
     hyp = hypotheses_from_observation(obs, PARAMS)
