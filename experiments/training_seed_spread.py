@@ -8,10 +8,13 @@ scenario, their mean success minus the baseline's, and the normal test of its me
 a test of the recipe over new training seeds).
 
     python experiments/training_seed_spread.py \\
-        --baseline results/training_seeds/cpu-seed0/large/mppi.json \\
-        --rows "seed 0 (shipped)=results/training_seeds/cpu-seed0/large/raytold_a0.1.json" \\
+        --baseline results/large/mppi.json \\
+        --rows "seed 0 (shipped)=results/large/raytold_a0.1.json" \\
                "seed 1=results/training_seeds/cpu-seed1/large/raytold_a0.1.json" \\
-        --out results/training_seeds/large.md
+        --out results/training_seeds/large.md --plot docs/training_seeds_large.png
+
+The rows made with the code before the goal-term fix, each folder with the MPPI row it was
+paired with, are in ``results/training_seeds/before_goal_fix/``.
 """
 
 from __future__ import annotations
