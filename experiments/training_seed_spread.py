@@ -99,6 +99,14 @@ def spread_table(baseline: str | Path, rows: dict[str, str | Path]) -> tuple[str
         "95% interval and the two-sided normal test of mean 0. It treats these models as fixed: "
         "it does not cover the spread of a new training seed.",
     ]
+    if pooled["models_t_p_value"] is not None:
+        lines += [
+            "",
+            f"Counting the spread between models: a t-test over the {len(runs)} models' own "
+            f"differences from the baseline gives p = {pooled['models_t_p_value']:.3g} (it takes "
+            "the scenarios and the baseline's run on them as fixed); with both standard errors "
+            f"added, p = {pooled['both_sources_p_value']:.3g}.",
+        ]
     summary["pooled"] = pooled
     return "\n".join(lines) + "\n", summary
 

@@ -95,6 +95,26 @@ def test_paired_difference_over_seeds():
         paired_difference_over_seeds(models, baseline[:4])
 
 
+def test_paired_difference_over_seeds_counts_the_spread_between_models():
+    # Three models on 10 scenarios, the baseline winning 5: the models win 7, 6 and 8, so their
+    # own differences are +0.2, +0.1, +0.3 (mean 0.2, sd 0.1, standard error 0.1 / sqrt 3).
+    baseline = np.array([1] * 5 + [0] * 5, bool)
+    models = np.array(
+        [[1] * 7 + [0] * 3, [1] * 6 + [0] * 4, [1] * 8 + [0] * 2],
+        bool,
+    )
+    test = paired_difference_over_seeds(models, baseline)
+    t_score = 0.2 / (0.1 / math.sqrt(3))  # 3.46 on 2 degrees of freedom
+    # Two-sided Student t with 2 dof in closed form: p = 1 - t / sqrt(t^2 + 2).
+    assert test["models_t_p_value"] == pytest.approx(1 - t_score / math.sqrt(t_score**2 + 2))
+    scenario_stderr = float((models.mean(axis=0) - baseline).std(ddof=1)) / math.sqrt(10)
+    both = math.hypot(scenario_stderr, 0.1 / math.sqrt(3))
+    assert test["both_sources_p_value"] == pytest.approx(math.erfc(0.2 / both / math.sqrt(2)))
+    assert test["both_sources_p_value"] > max(test["p_value"], test["models_t_p_value"])
+    single = paired_difference_over_seeds(models[:1], baseline)
+    assert single["models_t_p_value"] is None and single["both_sources_p_value"] is None
+
+
 def test_training_seed_spread_script_pairs_rows_by_scenario(tmp_path):
     spec = importlib.util.spec_from_file_location(
         "training_seed_spread",

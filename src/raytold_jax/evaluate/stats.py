@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.stats
 
 Z_95 = 1.959963984540054
 
@@ -67,6 +68,13 @@ def paired_difference_over_seeds(method: np.ndarray, baseline: np.ndarray) -> di
     It treats the S models as fixed: it tests these trained models together, not the spread a
     new training seed would add. Returns ``mean_difference`` (a fraction), its ``ci95``, the
     ``p_value`` and ``scenarios``.
+
+    For S >= 2 it also returns two tests that count the spread between models:
+    ``models_t_p_value``, the two-sided t-test (S - 1 degrees of freedom) of the S models' own
+    mean differences from the baseline, which takes the scenarios (and the baseline's one run
+    on them) as fixed; and ``both_sources_p_value``, the normal test with the two standard
+    errors added in quadrature, which counts both sources of chance (the model-by-scenario
+    noise twice, so it errs towards caution). Both are None for S = 1.
     """
     method = np.atleast_2d(np.asarray(method, bool))
     baseline = np.asarray(baseline, bool)
@@ -81,13 +89,29 @@ def paired_difference_over_seeds(method: np.ndarray, baseline: np.ndarray) -> di
     difference = method.mean(axis=0) - baseline
     mean = float(difference.mean())
     stderr = float(difference.std(ddof=1)) / math.sqrt(n)
-    if stderr == 0.0:
-        p_value = 1.0 if mean == 0.0 else 0.0
-    else:
-        p_value = math.erfc(abs(mean) / stderr / math.sqrt(2.0))
+    p_value = _two_sided_p(mean, stderr)
+    models_t_p_value = both_sources_p_value = None
+    seeds = method.shape[0]
+    if seeds >= 2:
+        per_model = method.mean(axis=1) - baseline.mean()
+        models_stderr = float(per_model.std(ddof=1)) / math.sqrt(seeds)
+        models_t_p_value = _two_sided_p(mean, models_stderr, t_dof=seeds - 1)
+        both_sources_p_value = _two_sided_p(mean, math.hypot(stderr, models_stderr))
     return {
         "mean_difference": mean,
         "ci95": (mean - Z_95 * stderr, mean + Z_95 * stderr),
         "p_value": p_value,
         "scenarios": n,
+        "models_t_p_value": models_t_p_value,
+        "both_sources_p_value": both_sources_p_value,
     }
+
+
+def _two_sided_p(mean: float, stderr: float, t_dof: int | None = None) -> float:
+    """Two-sided p of mean = 0 given its standard error: normal, or Student t with ``t_dof``."""
+    if stderr == 0.0:
+        return 1.0 if mean == 0.0 else 0.0
+    score = abs(mean) / stderr
+    if t_dof is None:
+        return math.erfc(score / math.sqrt(2.0))
+    return float(2.0 * scipy.stats.t.sf(score, t_dof))
