@@ -9,6 +9,7 @@ RUN_DIR ?= runs/$(PRESET)
 METHOD ?= raytold
 ALPHA ?= 0.1
 SUITE ?= paper
+PERCEPTION ?= simulator
 SEEDS ?=
 CKPT ?=
 
@@ -39,7 +40,7 @@ train: $(STAMP)
 
 eval: $(STAMP)
 	$(PY) -m raytold_jax.evaluate --method $(METHOD) --alpha $(ALPHA) --suite $(SUITE) \
-		$(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT))
+		--perception $(PERCEPTION) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT))
 
 reproduce table: $(STAMP)
 	$(PY) experiments/reproduce.py

@@ -1,19 +1,21 @@
 """Table II, reproduced: MPPI and RAY-TOLD alpha = 0, 0.1, 0.2, plus the policy prior alone,
 TD-MPC2-style latent planning and RAY-TOLD alpha = 0.1 without its terminal value (the policy
-samples alone), on the ``paper`` and ``large`` suites (``make reproduce``).
+samples alone), on the ``paper`` and ``large`` suites, in both perception regimes
+(``make reproduce``), under the pinned XLA:CPU flags.
 
-Results already in ``results/<suite>/`` are kept unless ``--force``; tables are regenerated.
-Each row's JSON records its wall time (``make bench-raytold`` sums them per suite).
+Results already in ``results/<perception>/<suite>/`` are kept unless ``--force``; tables are
+regenerated. Each row's JSON records its wall time and how it was made (``provenance``).
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from raytold_jax.evaluate.cli import build_method, evaluate
+from raytold_jax.evaluate.cli import COMMITTED_RESULTS, build_method, evaluate, results_folder
 from raytold_jax.evaluate.suites import parse_seeds
 from raytold_jax.evaluate.table import write_table
+from raytold_jax.planner import PERCEPTIONS
+from raytold_jax.reproducibility import pin_xla_cpu
 
 ROWS = [
     ("mppi", 0.0),
@@ -27,24 +29,28 @@ ROWS = [
 
 
 def main() -> None:
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--suites", nargs="+", default=["paper", "large"])
+    parser.add_argument("--perceptions", nargs="+", default=list(PERCEPTIONS), choices=PERCEPTIONS)
     parser.add_argument("--ckpt", default=None)
-    parser.add_argument("--results", default="results")
+    parser.add_argument("--results", default=COMMITTED_RESULTS)
     parser.add_argument("--force", action="store_true", help="re-run rows that already exist")
     args = parser.parse_args()
-    for suite in args.suites:
-        folder = Path(args.results) / suite
-        seeds = parse_seeds(suite)
-        for method_name, alpha in ROWS:
-            method = build_method(method_name, alpha, args.ckpt)
-            if (folder / f"{method.name}.json").exists() and not args.force:
-                print(f"{suite}: {method.name} exists, kept")
-                continue
-            result = evaluate(method, seeds, folder)
-            m = result["metrics"]
-            print(f"{suite}: {method.label}: success {100 * m['success']['rate']:.1f}%", flush=True)
-        print(write_table(folder).read_text())
+    for perception in args.perceptions:
+        for suite in args.suites:
+            folder = results_folder(args.results, suite, perception=perception)
+            seeds = parse_seeds(suite)
+            for method_name, alpha in ROWS:
+                method = build_method(method_name, alpha, args.ckpt, perception=perception)
+                where = f"{perception}/{suite}"
+                if (folder / f"{method.name}.json").exists() and not args.force:
+                    print(f"{where}: {method.name} exists, kept")
+                    continue
+                result = evaluate(method, seeds, folder)
+                rate = 100 * result["metrics"]["success"]["rate"]
+                print(f"{where}: {method.label}: success {rate:.1f}%", flush=True)
+            print(write_table(folder).read_text())
 
 
 if __name__ == "__main__":

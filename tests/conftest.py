@@ -16,6 +16,11 @@ import numpy as np
 import pytest
 
 from raytold_jax.env import EnvParams, EnvState, reset, step, step_autoreset
+from raytold_jax.reproducibility import pin_xla_cpu
+
+# The suite runs under the XLA:CPU flags that results are made with (SPEC §5), so that the
+# bit-for-bit fixture check compares like with like; XLA reads them when the backend starts.
+pin_xla_cpu()
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,5 @@
-"""``python -m raytold_jax.evaluate``: run a method on a suite, write its JSON and the table."""
+"""``python -m raytold_jax.evaluate``: run a method on a suite in a perception regime, write its
+JSON and the table (``runs/eval/<perception>/<suite>/`` unless ``--results`` names the root)."""
 
 from __future__ import annotations
 
@@ -17,9 +18,14 @@ from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.runner import run_episodes
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
 from raytold_jax.evaluate.table import write_table
-from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
+from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
+from raytold_jax.reproducibility import pin_xla_cpu, provenance
 
 DEFAULT_CKPT = "checkpoints/raytold_cpu"
+# `make eval` writes here; the committed reference rows live under results/ and only
+# `make reproduce` (or an explicit --results) writes there.
+DEFAULT_RESULTS = "runs/eval"
+COMMITTED_RESULTS = "results"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,8 +53,10 @@ def build_method(
     ckpt: str | None = None,
     env_params: EnvParams | None = None,
     value_scale: float = 1.0,
+    perception: str = "simulator",
 ) -> Method:
-    """``mppi`` (no model), ``raytold`` with mixture ratio ``alpha``, ``seeded`` (the ablation of
+    """In the ``perception`` regime (SPEC §2; default the paper's ``simulator``): ``mppi`` (no
+    model), ``raytold`` with mixture ratio ``alpha``, ``seeded`` (the ablation of
     RAY-TOLD without its terminal value: MPPI whose first floor(alpha K) samples are drawn around
     u^pi), ``policy`` (the policy prior alone) or ``latent`` (TD-MPC2-style MPPI in latent
     space), all but the first with the model at ``ckpt`` (default: the shipped one).
@@ -61,8 +69,10 @@ def build_method(
         raise ValueError(
             f"value_scale changes RAY-TOLD's terminal value only; method {method!r} has none"
         )
+    if perception not in PERCEPTIONS:
+        raise ValueError(f"unknown perception {perception!r}; choose one of {PERCEPTIONS}")
     if method == "mppi":
-        cfg = PlannerConfig()
+        cfg = PlannerConfig(perception=perception)
         return Method("mppi", "MPPI (Baseline)", make_plan(cfg, env_params), None, cfg, None)
     from raytold_jax.told import load_params
 
@@ -73,29 +83,37 @@ def build_method(
         )
     params, model_cfg = load_params(path)
     if method == "raytold":
-        cfg = PlannerConfig(method="raytold", alpha=alpha, value_scale=value_scale)
+        cfg = PlannerConfig(
+            method="raytold", alpha=alpha, value_scale=value_scale, perception=perception
+        )
         name, label = f"raytold_a{alpha:g}", f"RAY-TOLD (α={alpha:g})"
         if value_scale != 1.0:
             name, label = f"{name}_vs{value_scale:g}", f"{label[:-1]}, value ×{value_scale:g})"
     elif method == "seeded":
         if alpha <= 0:
             raise ValueError("method 'seeded' needs alpha > 0: at alpha 0 it is plain MPPI")
-        cfg = PlannerConfig(method="raytold", alpha=alpha, use_terminal_value=False)
+        cfg = PlannerConfig(
+            method="raytold", alpha=alpha, use_terminal_value=False, perception=perception
+        )
         name, label = f"seeded_a{alpha:g}", f"MPPI + policy samples, no value (α={alpha:g})"
     elif method == "policy":
-        cfg = PlannerConfig(method="policy")
+        cfg = PlannerConfig(method="policy", perception=perception)
         name, label = "policy", "Policy prior alone"
     else:
-        cfg = PlannerConfig(method="latent", alpha=alpha, horizon=LATENT_HORIZON)
+        cfg = PlannerConfig(
+            method="latent", alpha=alpha, horizon=LATENT_HORIZON, perception=perception
+        )
         name, label = f"latent_a{alpha:g}", f"Latent-space MPPI (TD-MPC2-style, α={alpha:g})"
     plan = make_plan(cfg, env_params, model_cfg)
     return Method(name, label, plan, params, cfg, str(path), model_cfg)
 
 
-def plan_latency(method: Method, obs: np.ndarray, repeats: int = 20) -> float:
-    """Median wall time (ms) of one jitted single-environment plan call."""
+def plan_latency(method: Method, env_params: EnvParams, repeats: int = 20) -> float:
+    """Median wall time (ms) of one jitted single-environment plan call, from seed 0's start."""
+    obs, env_state = reset(jax.random.PRNGKey(0), env_params)
+    snapshot_from = env_state if method.config.perception == "simulator" else None
     plan = jax.jit(method.plan)
-    state = init_plan_state(obs, method.config)
+    state = init_plan_state(obs, method.config, snapshot_from)
     key = jax.random.PRNGKey(0)
     jax.block_until_ready(plan(method.params, state, key))
     times = []
@@ -112,11 +130,16 @@ def evaluate(
     """Run, summarise, save ``out_dir/<name>.json`` and regenerate ``out_dir/table.md``."""
     env_params = env_params or EnvParams()
     episodes = run_episodes(
-        method.plan, method.params, seeds, env_params, method.config.horizon, desc=method.name
+        method.plan,
+        method.params,
+        seeds,
+        env_params,
+        method.config.horizon,
+        desc=method.name,
+        perception=method.config.perception,
     )
     metrics = summarize(episodes, env_params.dt)
-    first_obs, _ = reset(jax.random.PRNGKey(0), env_params)
-    metrics["plan_ms_single_env"] = plan_latency(method, first_obs)
+    metrics["plan_ms_single_env"] = plan_latency(method, env_params)
     metrics["wall_s"] = episodes["wall_s"]
     metrics["env_steps"] = episodes["env_steps"]
     metrics["ms_per_env_step_batched"] = 1e3 * episodes["wall_s"] / max(episodes["env_steps"], 1)
@@ -126,6 +149,7 @@ def evaluate(
         "planner_config": dataclasses.asdict(method.config),
         "env_params": {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)},
         "ckpt": method.ckpt,
+        "provenance": provenance(method.config.perception),
         "metrics": metrics,
         "episodes": {
             key: np.asarray(episodes[key]).tolist()
@@ -145,13 +169,17 @@ def evaluate(
     return result
 
 
-def results_folder(root: str | Path, suite: str, seeds: str | None = None) -> Path:
-    """Where a run's JSONs and table go: ``root/<suite>``, or ``root/seeds_<start>-<stop>`` for
-    a ``"START:STOP"`` seed range."""
-    return Path(root) / (suite if seeds is None else f"seeds_{seeds.replace(':', '-')}")
+def results_folder(
+    root: str | Path, suite: str, seeds: str | None = None, perception: str | None = None
+) -> Path:
+    """Where a run's JSONs and table go: ``root/[<perception>/]<suite>``, or
+    ``root/[<perception>/]seeds_<start>-<stop>`` for a ``"START:STOP"`` seed range."""
+    regime = Path(root) if perception is None else Path(root) / perception
+    return regime / (suite if seeds is None else f"seeds_{seeds.replace(':', '-')}")
 
 
 def main(argv: list[str] | None = None) -> None:
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument(
         "--method",
@@ -175,6 +203,14 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="START:STOP instead of the suite's seeds; writes to RESULTS/seeds_START-STOP/",
     )
+    parser.add_argument(
+        "--perception",
+        default="simulator",
+        choices=PERCEPTIONS,
+        help="where the planner's obstacles come from: simulator (the paper's regime: the "
+        "simulator's obstacle snapshot) or lidar (the deployable regime: the scan alone); "
+        "default simulator",
+    )
     parser.add_argument("--ckpt", default=None, help=f"model checkpoint (default {DEFAULT_CKPT})")
     parser.add_argument(
         "--value-scale",
@@ -185,20 +221,29 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--results",
-        default="results",
-        help="results root; writes RESULTS/<suite>/ (default results)",
+        default=DEFAULT_RESULTS,
+        help=f"results root; writes RESULTS/<perception>/<suite>/ (default {DEFAULT_RESULTS}; "
+        f"the committed reference rows are under {COMMITTED_RESULTS}/, written by "
+        "`make reproduce`)",
     )
     args = parser.parse_args(argv)
-    seeds = parse_seeds(args.suite, args.seeds)
-    folder = results_folder(args.results, args.suite, args.seeds)
     try:
-        method = build_method(args.method, args.alpha, args.ckpt, value_scale=args.value_scale)
-    except ValueError as err:
+        seeds = parse_seeds(args.suite, args.seeds)
+        method = build_method(
+            args.method,
+            args.alpha,
+            args.ckpt,
+            value_scale=args.value_scale,
+            perception=args.perception,
+        )
+    except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
+    folder = results_folder(args.results, args.suite, args.seeds, args.perception)
     result = evaluate(method, seeds, folder)
     m = result["metrics"]
     print(
-        f"{method.label} on {len(seeds)} scenarios: success {100 * m['success']['rate']:.1f}% "
+        f"{method.label}, {args.perception} perception, on {len(seeds)} scenarios: "
+        f"success {100 * m['success']['rate']:.1f}% "
         f"{[round(100 * x, 1) for x in m['success']['ci95']]}, collision "
         f"{100 * m['collision']['rate']:.1f}%, timeout {100 * m['timeout']['rate']:.1f}%, "
         f"safety margin {m['safety_margin']:.2f} m, plan {m['plan_ms_single_env']:.1f} ms/step "

@@ -16,7 +16,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from raytold_jax.env import OUTCOMES, EnvParams, reset, step
-from raytold_jax.planner import PlanState, observe
+from raytold_jax.planner import PlannerConfig, PlanState, init_plan_state, observe
 
 # Streams of the per-scenario key: reset, env steps, planner.
 _RESET, _ENV, _PLAN = 0, 1, 2
@@ -37,13 +37,16 @@ def env_step_key(seed_keys: dict[str, jax.Array], t: jax.Array) -> jax.Array:
 
 
 def start_scenarios(
-    seeds: Sequence[int], env_params: EnvParams, horizon: int
+    seeds: Sequence[int], env_params: EnvParams, horizon: int, perception: str = "lidar"
 ) -> tuple[dict[str, jax.Array], Any, PlanState]:
     """Per-scenario keys, reset env states and fresh planner states (zero warm start over
-    ``horizon`` steps) for ``seeds``, batched along the first axis."""
+    ``horizon`` steps, in the ``perception`` regime) for ``seeds``, batched along the first
+    axis."""
     keys = jax.vmap(scenario_keys)(jnp.asarray(np.asarray(seeds, np.int64), jnp.uint32))
     obs, env_state = jax.vmap(reset, in_axes=(0, None))(keys["reset"], env_params)
-    return keys, env_state, PlanState(obs=obs, mean=jnp.zeros(obs.shape[:1] + (horizon, 2)))
+    cfg = PlannerConfig(horizon=horizon, perception=perception)
+    snapshot_from = env_state if perception == "simulator" else None
+    return keys, env_state, init_plan_state(obs, cfg, snapshot_from)
 
 
 def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record: bool) -> Callable:
@@ -53,7 +56,7 @@ def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record
         env_state, plan_state, done, outcome, stats = carry
         action, new_plan = plan(model_params, plan_state, jax.random.fold_in(keys["plan"], t))
         obs, new_env, _, finished, info = step(env_step_key(keys, t), env_state, action, env_params)
-        new_plan = observe(new_plan, obs)
+        new_plan = observe(new_plan, obs, new_env)
         live = ~done
         keep = lambda new, old: jax.tree.map(  # noqa: E731
             lambda n, o: jnp.where(live, n, o), new, old
@@ -101,8 +104,10 @@ def run_episodes(
     record: bool = False,
     progress: bool = True,
     desc: str = "episodes",
+    perception: str = "lidar",
 ) -> dict[str, Any]:
-    """Run one episode per seed with ``plan`` until every episode has ended.
+    """Run one episode per seed with ``plan`` (built for the ``perception`` regime, with
+    ``horizon`` steps) until every episode has ended.
 
     Returns numpy arrays keyed ``seed``, ``outcome`` (names from OUTCOMES), ``steps``,
     ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` and, with
@@ -110,7 +115,7 @@ def run_episodes(
     ``start_obstacles`` (N, slots, 2) and ``live`` (T, N).
     """
     env_params = env_params or EnvParams()
-    keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon)
+    keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon, perception)
     n = len(seeds)
     carry = (
         env_state,
@@ -192,9 +197,11 @@ def closed_loop_trace(
     env_params: EnvParams | None = None,
     horizon: int = 30,
     steps: int | None = None,
+    perception: str = "lidar",
 ) -> dict[str, np.ndarray]:
-    """Step-by-step record of ``plan`` driving the scenarios ``seeds`` for ``steps`` env steps
-    (default: the episode limit), all in one jitted ``lax.scan``; finished episodes stop there.
+    """Step-by-step record of ``plan`` (built for the ``perception`` regime) driving the
+    scenarios ``seeds`` for ``steps`` env steps (default: the episode limit), all in one jitted
+    ``lax.scan``; finished episodes stop there.
 
     Returns (T, N, ...) numpy arrays: ``obs`` (the observation the planner saw before each step,
     (T, N, 186)), ``mean`` (its warm-start mean before that call, (T, N, H, 2)), ``reward``,
@@ -203,7 +210,7 @@ def closed_loop_trace(
     """
     env_params = env_params or EnvParams()
     steps = env_params.max_steps if steps is None else steps
-    keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon)
+    keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon, perception)
     batched_plan = jax.vmap(plan, in_axes=(None, 0, 0))
     batched_step = jax.vmap(step, in_axes=(0, 0, 0, None))
 
@@ -224,7 +231,7 @@ def closed_loop_trace(
             "clearance": info["clearance"],
             "live": ~done,
         }
-        return (env_state, observe(plan_state_next, obs), done | finished), record
+        return (env_state, observe(plan_state_next, obs, env_state), done | finished), record
 
     init = (env_state, plan_state, jnp.zeros(len(seeds), bool))
     run = jax.jit(lambda c: jax.lax.scan(one, c, jnp.arange(steps))[1])

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from raytold_jax.evaluate.stats import mcnemar_exact
+from raytold_jax.reproducibility import MATCH_FIELDS, match_key
 
 BASELINE = "mppi"
 
@@ -63,10 +64,20 @@ def paired_success_test(result: dict, baseline: dict) -> dict[str, float] | None
     return {**test, "pairs": int(len(common))}
 
 
+def comparable(result: dict, baseline: dict) -> bool:
+    """Whether two results were made the same way (``reproducibility.MATCH_FIELDS`` of their
+    ``provenance`` records agree), so that pairing their episodes compares methods, not
+    machines or builds. A result without a record pairs with nothing."""
+    key = match_key(result.get("provenance"))
+    return key is not None and key == match_key(baseline.get("provenance"))
+
+
 def render_table(results: dict[str, dict[str, Any]]) -> str:
     """Markdown in the paper's Table II layout; rates with 95% Wilson intervals, Improv. columns
     relative to MPPI (success and safety margin: relative gain; collision: relative reduction),
-    and the exact McNemar p-value of success against MPPI on the shared seeds."""
+    and the exact McNemar p-value of success against MPPI on the shared seeds. Only rows whose
+    provenance records match MPPI's are paired; any other row is marked with a dagger and gets
+    no Improv. or p."""
     base = results.get(BASELINE)
     header = (
         "| Method | Success Rate | Improv. | Collision Rate | Improv. | Safety Margin | Improv. "
@@ -74,11 +85,17 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
+    unmatched = False
     for name, data in results.items():
         m = data["metrics"]
+        label = data.get("label", name)
         if base is None or name == BASELINE:
             imp_s = imp_c = imp_m = "-"
             p_text = "-"
+        elif not comparable(data, base):
+            unmatched = True
+            label += " †"
+            imp_s = imp_c = imp_m = p_text = "†"
         else:
             bm = base["metrics"]
             imp_s = _improvement(m["success"]["rate"], bm["success"]["rate"])
@@ -91,7 +108,7 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
                 else f"{test['p_value']:.3g} ({test['a_only']}/{test['b_only']})"
             )
         rows.append(
-            f"| {data.get('label', name)} | {_rate(m, 'success')} | {imp_s} | "
+            f"| {label} | {_rate(m, 'success')} | {imp_s} | "
             f"{_rate(m, 'collision')} | {imp_c} | {m['safety_margin']:.2f} m | {imp_m} | "
             f"{_rate(m, 'out_of_bounds')} | {_rate(m, 'timeout')} | {p_text} | {m['episodes']} |"
         )
@@ -100,7 +117,19 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
         "margin: gain; collision: reduction). p: exact two-sided McNemar test on paired success "
         "(discordant pairs: this method only / MPPI only).\n"
     )
-    return header + "\n".join(rows) + "\n" + note
+    if unmatched:
+        note += (
+            f"\n†: not paired with MPPI: the two rows' records ({', '.join(MATCH_FIELDS)}) "
+            "differ or are missing, so their episodes were not made the same way.\n"
+        )
+    records = {
+        (r.get("commit"), r.get("cpu"), r.get("xla_flags"), r.get("jax"))
+        for r in (data.get("provenance") for data in results.values())
+        if r
+    }
+    for commit, cpu, flags, jax_version in sorted(records, key=str):
+        note += f"\nMade at commit {commit} on {cpu}, jax {jax_version}, XLA_FLAGS `{flags}`."
+    return header + "\n".join(rows) + "\n" + note + ("\n" if records else "")
 
 
 def write_table(folder: str | Path) -> Path:
@@ -108,6 +137,10 @@ def write_table(folder: str | Path) -> Path:
     folder = Path(folder)
     results = load_results(folder)
     out = folder / "table.md"
-    title = f"# Results: {folder.name}\n\n"
+    regimes = {
+        data["provenance"]["perception"] for data in results.values() if data.get("provenance")
+    }
+    regime = f" ({', '.join(sorted(regimes))} perception)" if regimes else ""
+    title = f"# Results: {folder.name}{regime}\n\n"
     out.write_text(title + render_table(results))
     return out

@@ -1,7 +1,17 @@
 """MPPI baseline and RAY-TOLD planner (SPEC §2): ``make_plan(cfg) -> plan(params, state, key)``."""
 
-from raytold_jax.planner.config import METHODS, PlannerConfig, paper_config
-from raytold_jax.planner.hypotheses import Hypotheses, hypotheses_from_observation
+from raytold_jax.planner.config import (
+    DEFAULT_INFLATION,
+    METHODS,
+    PERCEPTIONS,
+    PlannerConfig,
+    paper_config,
+)
+from raytold_jax.planner.hypotheses import (
+    Hypotheses,
+    hypotheses_from_observation,
+    obstacle_snapshot,
+)
 from raytold_jax.planner.mppi import (
     PlanState,
     braking_sequence,
@@ -14,7 +24,9 @@ from raytold_jax.planner.mppi import (
 )
 
 __all__ = [
+    "DEFAULT_INFLATION",
     "METHODS",
+    "PERCEPTIONS",
     "Hypotheses",
     "PlanState",
     "PlannerConfig",
@@ -24,6 +36,7 @@ __all__ = [
     "make_plan",
     "mppi_weights",
     "observe",
+    "obstacle_snapshot",
     "paper_config",
     "rollout",
     "terminal_observations",

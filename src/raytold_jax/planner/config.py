@@ -7,6 +7,14 @@ import math
 import numbers
 
 METHODS = ("mppi", "raytold", "policy", "latent")
+# Where the physics rollouts' obstacles come from (SPEC §2): the simulator's snapshot of the crowd
+# (the paper's regime) or hypotheses from the LiDAR scan (the deployable one).
+PERCEPTIONS = ("simulator", "lidar")
+# (choose) Each regime's default PlannerConfig.inflation, calibrated on seeds >= 100 000
+# (docs/calibration.md): beam hypotheses sit r behind the point each beam hit, so one obstacle's
+# hypotheses span up to twice its width and shrunk discs (-0.2 m) reopen the gaps that exist;
+# the simulator's centres are the true ones.
+DEFAULT_INFLATION = {"lidar": -0.2, "simulator": 0.0}
 NUM_ANCHORS = 7  # the mean, braking, keep-going, reverse, throttle, full-lock left and right
 # Reductions of the Q heads ``told.q_value`` offers; named here so that importing the planner's
 # config does not load the model package (a test keeps the two in step).
@@ -19,6 +27,10 @@ class PlannerConfig:
     open, each with its reason.
 
     Attributes:
+      perception: where the physics rollouts' obstacles come from (SPEC §2): "simulator" (the
+        paper's regime: the planner state carries the simulator's obstacle snapshot, centres,
+        velocities and active mask, predicted at constant velocity) or "lidar" (the deployable
+        regime: hypotheses from the scan alone). The model always reads the observation alone.
       method: "mppi" (physics rollouts only), "raytold" (policy mixture + learned terminal value),
         "policy" (the policy prior acting alone) or "latent" (TD-MPC2-style MPPI wholly in the
         learned latent space: d, R and C, no physics).
@@ -29,10 +41,9 @@ class PlannerConfig:
       gamma: discount of the running reward and of the terminal value (gamma ** H).
       noise_std: (accel m/s^2, steer rad) standard deviation of the Gaussian perturbations.
       alpha: RAY-TOLD mixture ratio; the first floor(alpha * K) samples are drawn around u^pi.
-      inflation: m added to the obstacle radius when rollouts measure clearance. (choose) -0.2
-        shrinks the discs: a hypothesis sits r behind the point its beam hit, so one obstacle's
-        hypotheses span up to twice its width and full-size discs close gaps that exist
-        (docs/calibration.md, seeds >= 100 000). The terminal scan keeps the true radius.
+      inflation: m added to the obstacle radius when rollouts measure clearance; None (the
+        default) takes the regime's ``DEFAULT_INFLATION``. The terminal scan keeps the true
+        radius.
       inflation_rate: m/s by which the inflation changes with prediction time; a negative rate
         trusts far constant-velocity predictions less (crowds turn), which keeps 3 s forecasts
         from closing every gap and freezing the ego.
@@ -60,6 +71,7 @@ class PlannerConfig:
     """
 
     method: str = "mppi"
+    perception: str = "lidar"
     num_samples: int = 256
     horizon: int = 30
     iterations: int = 3
@@ -69,7 +81,7 @@ class PlannerConfig:
     # calibrated on seeds >= 100 000 (docs/calibration.md).
     noise_std: tuple[float, float] = (1.5, 0.4)
     alpha: float = 0.0
-    inflation: float = -0.2
+    inflation: float | None = None
     inflation_rate: float = 0.0
     anchor_samples: bool = True
     noise_correlation: float = 0.8
@@ -137,6 +149,14 @@ class PlannerConfig:
                 f"PlannerConfig.{', '.join(dropped)}: shapes the terminal value, "
                 "which use_terminal_value=False drops; leave at the default"
             )
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(
+                f"PlannerConfig.perception must be one of {PERCEPTIONS}, got {self.perception!r}"
+            )
+        if self.inflation is None:
+            object.__setattr__(self, "inflation", DEFAULT_INFLATION[self.perception])
+        if isinstance(self.inflation, bool) or not isinstance(self.inflation, numbers.Real):
+            raise ValueError(f"PlannerConfig.inflation must be a number, got {self.inflation!r}")
         if not (math.isfinite(self.inflation) and self.inflation > -0.4):
             raise ValueError(f"PlannerConfig.inflation must exceed -0.4 m, got {self.inflation!r}")
 
@@ -155,11 +175,16 @@ class PlannerConfig:
         return max(0, min(NUM_ANCHORS, self.num_samples - self.num_policy_samples - 1))
 
     def replace(self, **changes) -> PlannerConfig:
+        """A copy with ``changes``; a new perception regime without an explicit inflation takes
+        that regime's default."""
+        if "perception" in changes and "inflation" not in changes:
+            changes["inflation"] = None
         return dataclasses.replace(self, **changes)
 
 
-def paper_config(alpha: float | None = None) -> PlannerConfig:
-    """The paper's MPPI baseline (alpha None) or RAY-TOLD with the given alpha."""
+def paper_config(alpha: float | None = None, perception: str = "simulator") -> PlannerConfig:
+    """The paper's MPPI baseline (alpha None) or RAY-TOLD with the given alpha, in the paper's
+    perception regime unless ``perception`` says otherwise."""
     if alpha is None:
-        return PlannerConfig()
-    return PlannerConfig(method="raytold", alpha=alpha)
+        return PlannerConfig(perception=perception)
+    return PlannerConfig(method="raytold", alpha=alpha, perception=perception)

@@ -1,4 +1,5 @@
-"""What the planners believe about the crowd: one hypothesis per beam that hit (SPEC §2)."""
+"""What the planners believe about the crowd (SPEC §2): in the ``lidar`` regime one hypothesis
+per beam that hit, in the ``simulator`` regime the simulator's own obstacles."""
 
 from __future__ import annotations
 
@@ -8,16 +9,18 @@ from flax import struct
 
 from raytold_jax.env.lidar import beam_angles, cast_rays
 from raytold_jax.env.observation import build_observation, split_observation
-from raytold_jax.env.types import EnvParams
+from raytold_jax.env.types import EnvParams, EnvState
 
 
 @struct.dataclass
 class Hypotheses:
-    """Obstacles inferred from one scan, at the time of the scan.
+    """Obstacles the planner believes in, at the time of the observation.
 
-    centres (B, 2) m and velocities (B, 2) m/s (world frame), valid (B,) bool: a beam that saw
-    nothing (range >= R_max) gives no hypothesis. Several beams on one obstacle give several
-    hypotheses, which is harmless for a minimum-distance cost.
+    centres (B, 2) m and velocities (B, 2) m/s (world frame), valid (B,) bool. From a scan
+    (``hypotheses_from_observation``) B is the beam count: a beam that saw nothing
+    (range >= R_max) gives no hypothesis, and several beams on one obstacle give several
+    hypotheses, which is harmless for a minimum-distance cost. From the simulator
+    (``obstacle_snapshot``) B is the slot count and valid the active mask.
     """
 
     centres: jax.Array
@@ -40,6 +43,17 @@ def hypotheses_from_observation(obs: jax.Array, params: EnvParams) -> Hypotheses
         centres=centres,
         velocities=parts["hit_velocities"],
         valid=ranges < params.lidar_range,
+    )
+
+
+def obstacle_snapshot(env_state: EnvState) -> Hypotheses:
+    """The ``simulator`` regime's obstacles: every slot's centre (S, 2), velocity (S, 2) and the
+    active mask (S,) at this instant, and nothing of the crowd's future (no waypoints, preferred
+    speeds or random forces). Works on a batched ``env_state`` too."""
+    return Hypotheses(
+        centres=env_state.obstacle_pos,
+        velocities=env_state.obstacle_vel,
+        valid=env_state.active,
     )
 
 

@@ -12,12 +12,13 @@ from flax import struct
 from raytold_jax.env.dynamics import bicycle_step, sanitize_action
 from raytold_jax.env.environment import out_of_bounds
 from raytold_jax.env.reward import reward_terms, total_reward
-from raytold_jax.env.types import EnvParams
+from raytold_jax.env.types import EnvParams, EnvState
 from raytold_jax.planner.config import NUM_ANCHORS, PlannerConfig
 from raytold_jax.planner.hypotheses import (
     Hypotheses,
     hypotheses_from_observation,
     min_clearance,
+    obstacle_snapshot,
     predicted_observation,
 )
 
@@ -29,22 +30,61 @@ class PlanState:
     obs (obs_size,): the latest observation (set it with ``observe`` before each call).
     mean (H, 2): the last optimised action sequence [accel, steer]; shifted by one step at the
     start of the next call (the warm start).
+    obstacles: in the ``simulator`` perception regime, the simulator's obstacle snapshot taken
+    with ``obs`` (``obstacle_snapshot``: centres (S, 2), velocities (S, 2), active (S,)); None in
+    the ``lidar`` regime, whose obstacles are inferred from ``obs``.
     """
 
     obs: jax.Array
     mean: jax.Array
+    obstacles: Hypotheses | None = None
 
 
-def init_plan_state(obs: jax.Array, cfg: PlannerConfig | None = None) -> PlanState:
-    """A fresh planner state for observation ``obs`` (..., obs_size), zero mean action sequence."""
-    horizon = (cfg or PlannerConfig()).horizon
+def _check_regime(cfg: PlannerConfig, env_state: EnvState | None, caller: str) -> None:
+    if cfg.perception == "simulator" and env_state is None:
+        raise ValueError(
+            f"{caller}: perception='simulator' plans against the simulator's obstacles; pass the "
+            "env state the observation was taken from"
+        )
+    if cfg.perception == "lidar" and env_state is not None:
+        raise ValueError(
+            f"{caller}: perception='lidar' plans from the observation alone; pass no env state "
+            "(or use PlannerConfig(perception='simulator'))"
+        )
+
+
+def init_plan_state(
+    obs: jax.Array, cfg: PlannerConfig | None = None, env_state: EnvState | None = None
+) -> PlanState:
+    """A fresh planner state for observation ``obs`` (..., obs_size), zero mean action sequence.
+
+    In the ``simulator`` regime ``env_state`` (batched like ``obs``) is the state ``obs`` was
+    observed from, and the state carries its ``obstacle_snapshot``; the ``lidar`` regime takes
+    none. Either mismatch raises ``ValueError``.
+    """
+    cfg = cfg or PlannerConfig()
+    _check_regime(cfg, env_state, "init_plan_state")
     obs = jnp.asarray(obs, jnp.float32)
-    return PlanState(obs=obs, mean=jnp.zeros(obs.shape[:-1] + (horizon, 2), jnp.float32))
+    return PlanState(
+        obs=obs,
+        mean=jnp.zeros(obs.shape[:-1] + (cfg.horizon, 2), jnp.float32),
+        obstacles=None if env_state is None else obstacle_snapshot(env_state),
+    )
 
 
-def observe(state: PlanState, obs: jax.Array) -> PlanState:
-    """The same planner state with a new observation (the warm-start mean is kept)."""
-    return state.replace(obs=jnp.asarray(obs, jnp.float32))
+def observe(state: PlanState, obs: jax.Array, env_state: EnvState | None = None) -> PlanState:
+    """The same planner state with a new observation (the warm-start mean is kept) and, for a
+    ``simulator``-regime state, the obstacle snapshot of ``env_state`` (required there; ignored
+    by a ``lidar``-regime state, so one loop serves both)."""
+    state = state.replace(obs=jnp.asarray(obs, jnp.float32))
+    if state.obstacles is None:
+        return state
+    if env_state is None:
+        raise ValueError(
+            "observe: this planner state is in the 'simulator' perception regime; pass the env "
+            "state the observation was taken from, so its obstacle snapshot is not stale"
+        )
+    return state.replace(obstacles=obstacle_snapshot(env_state))
 
 
 def action_bounds(params: EnvParams) -> jax.Array:
@@ -229,19 +269,26 @@ def optimise(
     return mean
 
 
-# A proposer maps (model params, clean observation, shifted mean, key) to the new mean (H, 2).
-Proposer = Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
+# A proposer maps (model params, clean observation, the simulator's obstacle snapshot or None,
+# shifted mean, key) to the new mean (H, 2).
+Proposer = Callable[[Any, jax.Array, Hypotheses | None, jax.Array, jax.Array], jax.Array]
 
 
 def proposal_setup(
-    params: Any, obs: jax.Array, cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any
+    params: Any,
+    obs: jax.Array,
+    snapshot: Hypotheses | None,
+    cfg: PlannerConfig,
+    params_env: EnvParams,
+    model_cfg: Any,
 ) -> tuple[jax.Array, jax.Array, Hypotheses, jax.Array, jax.Array]:
     """What a physics plan call fixes before sampling, from the clean observation (obs_size,):
-    ego (4,), goal (2,), the scan's hypotheses, u^pi (H, 2; zeros unless RAY-TOLD) and the
+    ego (4,), goal (2,), the obstacles of the perception regime (the simulator's ``snapshot``,
+    or the scan's hypotheses when it is None), u^pi (H, 2; zeros unless RAY-TOLD) and the
     anchors (NUM_ANCHORS - 1, H, 2)."""
     ego = obs[:4]
     goal = ego[:2] + obs[4:6]
-    hypotheses = hypotheses_from_observation(obs, params_env)
+    hypotheses = hypotheses_from_observation(obs, params_env) if snapshot is None else snapshot
     if cfg.method == "raytold":
         from raytold_jax.planner.latent import policy_sequence
 
@@ -294,9 +341,11 @@ def physics_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) 
     for RAY-TOLD the policy mixture and the learned terminal value."""
     bounds = action_bounds(params_env)
 
-    def propose(params: Any, obs: jax.Array, mean: jax.Array, key: jax.Array) -> jax.Array:
+    def propose(
+        params: Any, obs: jax.Array, snapshot: Hypotheses | None, mean: jax.Array, key: jax.Array
+    ) -> jax.Array:
         ego, goal, hypotheses, u_pi, anchors = proposal_setup(
-            params, obs, cfg, params_env, model_cfg
+            params, obs, snapshot, cfg, params_env, model_cfg
         )
 
         def score(actions: jax.Array) -> jax.Array:
@@ -311,10 +360,12 @@ def physics_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) 
 
 
 def policy_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) -> Proposer:
-    """The policy prior acting alone: its latent unroll u^pi is the plan."""
+    """The policy prior acting alone: its latent unroll u^pi is the plan (no obstacles used)."""
     from raytold_jax.planner.latent import policy_sequence
 
-    def propose(params: Any, obs: jax.Array, mean: jax.Array, key: jax.Array) -> jax.Array:
+    def propose(
+        params: Any, obs: jax.Array, snapshot: Hypotheses | None, mean: jax.Array, key: jax.Array
+    ) -> jax.Array:
         return policy_sequence(params, obs, cfg.horizon, model_cfg)
 
     return propose
@@ -322,12 +373,14 @@ def policy_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) -
 
 def latent_proposer(cfg: PlannerConfig, params_env: EnvParams, model_cfg: Any) -> Proposer:
     """TD-MPC2-style planning wholly in latent space: MPPI over d, R and C (no physics, no
-    hypotheses), with the same policy mixture and anchors as RAY-TOLD."""
+    hypotheses, no snapshot), with the same policy mixture and anchors as RAY-TOLD."""
     from raytold_jax.planner.latent import latent_returns, policy_sequence
 
     bounds = action_bounds(params_env)
 
-    def propose(params: Any, obs: jax.Array, mean: jax.Array, key: jax.Array) -> jax.Array:
+    def propose(
+        params: Any, obs: jax.Array, snapshot: Hypotheses | None, mean: jax.Array, key: jax.Array
+    ) -> jax.Array:
         u_pi = policy_sequence(params, obs, cfg.horizon, model_cfg)
 
         def score(actions: jax.Array) -> jax.Array:
@@ -363,8 +416,11 @@ def make_plan(
     ``plan`` is first traced (settings that leave the shapes alone, such as the activation,
     cannot be checked from the parameters). ``plan`` is pure, jittable and
     vmappable over (state, key): one call is one XLA program, the iterations and the horizon are
-    ``lax.scan``s. A non-finite observation gives a braking, zero-steer action and leaves the
-    warm-start mean unchanged.
+    ``lax.scan``s. A non-finite observation (or obstacle snapshot) gives a braking, zero-steer
+    action and leaves the warm-start mean unchanged.
+
+    ``cfg.perception`` picks where the physics rollouts' obstacles come from; a ``PlanState``
+    from ``init_plan_state`` in the other regime is refused with a ``ValueError`` at trace time.
     """
     cfg = cfg or PlannerConfig()
     params_env = env_params or EnvParams()
@@ -380,12 +436,23 @@ def make_plan(
         if learned:  # Python-level, while tracing: shapes are static
             model = model_config_of(params) if model_cfg is None else model_cfg
             check_params(params, model)
+        if (state.obstacles is None) != (cfg.perception == "lidar"):
+            held = "no obstacle snapshot" if state.obstacles is None else "an obstacle snapshot"
+            raise ValueError(
+                f"plan: PlannerConfig.perception={cfg.perception!r} but the planner state holds "
+                f"{held}; build it with init_plan_state(obs, cfg"
+                f"{', env_state' if cfg.perception == 'simulator' else ''})"
+            )
         propose = PROPOSERS[cfg.method](cfg, params_env, model)
         obs_ok = jnp.all(jnp.isfinite(state.obs))
+        if state.obstacles is not None:
+            seen = (state.obstacles.centres, state.obstacles.velocities)
+            obs_ok = obs_ok & jnp.all(jnp.isfinite(jnp.stack(seen)))
         obs = jnp.where(obs_ok, state.obs, 0.0)
+        snapshot = jax.tree.map(lambda x: jnp.where(obs_ok, x, jnp.zeros_like(x)), state.obstacles)
         # A non-finite warm start (a caller's) restarts from zeros rather than braking forever.
         warm = jnp.where(jnp.isfinite(state.mean), state.mean, 0.0)
-        mean = propose(params, obs, shift_mean(warm), key)
+        mean = propose(params, obs, snapshot, shift_mean(warm), key)
         # sanitize_action turns the NaN of a bad observation into braking on the best speed known.
         safe_ego = jnp.nan_to_num(state.obs[:4], nan=0.0, posinf=0.0, neginf=0.0)
         action, _ = sanitize_action(jnp.where(obs_ok, mean[0], jnp.nan), safe_ego, params_env)

@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+from raytold_jax.reproducibility import pin_xla_cpu
 from raytold_jax.train.checkpoint import ConfigMismatchError
 from raytold_jax.train.config import BEHAVIOURS, PRESETS, preset
 from raytold_jax.train.loop import TrainingDivergedError, train
 
 
 def main(argv: list[str] | None = None) -> int:
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
     parser.add_argument("--run-dir", default=None, help="default: runs/<preset>")

@@ -1,0 +1,131 @@
+"""Results that reproduce on any x86-64 CPU (SPEC §5): the XLA:CPU pin and each result's record.
+
+Two things make XLA:CPU floats depend on the machine (docs/reproducibility.md):
+
+- the instruction set it compiles for and the one YNNPACK (its matmul library) dispatches to:
+  an AVX-512 CPU otherwise runs other kernels, with other rounding, than an AVX2-only one;
+- "platform-dependent math", on by default: approximate hardware instructions (``rsqrt`` by
+  ``vrsqrtps`` plus a Newton step, and the like) whose last bits differ between CPU vendors,
+  which the networks' layer norms and activations use.
+
+``pin_xla_cpu`` caps the first at AVX2 (with FMA; every x86-64 CPU since 2013 has it) and turns
+the second off. It must run before JAX starts its CPU backend, so every entry point that makes
+results calls it first thing.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import warnings
+from pathlib import Path
+from typing import Any
+
+PINNED_XLA_FLAGS = (
+    "--xla_cpu_max_isa=AVX2",
+    "--xla_cpu_enable_platform_dependent_math=false",
+    "--xla_cpu_enable_fast_math=false",
+)
+# Set to 0 to keep XLA's machine-dependent defaults (faster, not reproducible across CPUs).
+PIN_ENV = "RAYTOLD_XLA_PIN"
+# The fields of a result's record that must agree for two rows to be paired.
+MATCH_FIELDS = ("perception", "xla_flags", "jax", "jaxlib")
+
+
+def _flag_name(flag: str) -> str:
+    return flag.split("=", 1)[0]
+
+
+def pinned_flags(existing: str) -> str:
+    """``existing`` XLA_FLAGS with the pinned flags set (replacing any other value of them)."""
+    names = {_flag_name(flag) for flag in PINNED_XLA_FLAGS}
+    kept = [flag for flag in existing.split() if _flag_name(flag) not in names]
+    return " ".join(kept + list(PINNED_XLA_FLAGS))
+
+
+def pin_xla_cpu() -> str:
+    """Put the pinned flags into ``XLA_FLAGS`` (other flags kept) and return the result.
+
+    ``RAYTOLD_XLA_PIN=0`` leaves XLA_FLAGS alone (with a warning: the results are then the
+    machine's own). Raises ``RuntimeError`` when JAX's backend is already running without the
+    pin, since XLA reads its flags once per process.
+    """
+    if os.environ.get(PIN_ENV, "1") == "0":
+        warnings.warn(
+            f"{PIN_ENV}=0: XLA:CPU is not pinned; results may differ on another CPU", stacklevel=2
+        )
+        return os.environ.get("XLA_FLAGS", "")
+    flags = pinned_flags(os.environ.get("XLA_FLAGS", ""))
+    if flags == os.environ.get("XLA_FLAGS"):
+        return flags
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        raise RuntimeError(
+            "pin_xla_cpu: JAX's backend already started without the pinned XLA_FLAGS; call it "
+            f"before any JAX computation, or export XLA_FLAGS='{flags}'"
+        )
+    os.environ["XLA_FLAGS"] = flags
+    return flags
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def git_commit() -> str:
+    """The checkout's commit, with ``+dirty`` when tracked files differ; "unknown" outside git."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit + ("+dirty" if dirty else "")
+
+
+def provenance(perception: str) -> dict[str, Any]:
+    """What a result file records of how it was made (SPEC §5): commit, perception regime, CPU,
+    XLA flags, jax and jaxlib versions, backend and device count."""
+    import jax
+    import jaxlib
+
+    return {
+        "commit": git_commit(),
+        "perception": perception,
+        "cpu": cpu_model(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "backend": jax.default_backend(),
+        "devices": jax.device_count(),
+    }
+
+
+def match_key(record: dict[str, Any] | None) -> tuple | None:
+    """The part of a provenance record two paired rows must share (``MATCH_FIELDS``; the XLA
+    flags compared as a set); None for a result without a record."""
+    if not record:
+        return None
+    values = dict(record)
+    values["xla_flags"] = tuple(sorted(str(values.get("xla_flags", "")).split()))
+    return tuple(values.get(name) for name in MATCH_FIELDS)
