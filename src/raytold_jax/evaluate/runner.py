@@ -13,10 +13,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
 from raytold_jax.env import OUTCOMES, EnvParams, reset, step
 from raytold_jax.planner import PlanState, observe
+from raytold_jax.progress import progress_bar
 
 # Streams of the per-scenario key: reset, env steps, planner.
 _RESET, _ENV, _PLAN = 0, 1, 2
@@ -138,7 +138,7 @@ def run_episodes(
     traces = []
     start = time.perf_counter()
     t = 0
-    with tqdm(total=n, desc=desc, unit="ep", disable=not progress, leave=False) as bar:
+    with progress_bar(n, desc=desc, unit="ep", disable=not progress, leave=False) as bar:
         while t < env_params.max_steps:
             carry, trace = run_chunk(model_params, carry, keys, jnp.int32(t))
             t += chunk

@@ -19,11 +19,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from tqdm import tqdm
 
 from raytold_jax.env import EnvState
 from raytold_jax.planner import PlanState, init_plan_state, make_plan, observe
 from raytold_jax.planner.hypotheses import planner_view
+from raytold_jax.progress import progress_bar
 from raytold_jax.told.agent import AgentState, init_agent, update
 from raytold_jax.told.networks import denormalize_action, encode, policy_sample
 from raytold_jax.train.buffer import BufferState, ReplayBuffer
@@ -322,7 +322,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
     last_good = manager.latest_step()
     summary: dict[str, Any] = {}
     history: list[tuple[dict, bool]] = []
-    bar = tqdm(total=cfg.total_steps, initial=step, disable=not progress, unit="step")
+    bar = progress_bar(cfg.total_steps, unit="step", disable=not progress, initial=step)
     tick = time.perf_counter()
     with (run_dir / METRICS_FILE).open("a") as log:
         while step < cfg.total_steps:
