@@ -3,6 +3,7 @@
 from raytold_jax.env.dynamics import bicycle_step, crowd_step, sanitize_action, social_force
 from raytold_jax.env.environment import (
     OUTCOMES,
+    episode_end,
     observe,
     out_of_bounds,
     reset,
@@ -29,6 +30,7 @@ __all__ = [
     "cast_rays",
     "clearance",
     "crowd_step",
+    "episode_end",
     "goal_of",
     "observe",
     "observed_ego",

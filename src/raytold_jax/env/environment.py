@@ -40,16 +40,39 @@ def out_of_bounds(position: jax.Array, params: EnvParams) -> jax.Array:
     return (x < params.x_min) | (x > params.x_max) | (y < params.y_min) | (y > params.y_max)
 
 
+def episode_end(state: EnvState, params: EnvParams) -> dict[str, jax.Array]:
+    """How the episode stands in ``state``, as boolean scalars: ``success``, ``collision``,
+    ``out_of_bounds``, ``timeout`` (at most one true; priority collision > out_of_bounds >
+    success > timeout), ``terminated`` (a true end: one of the first three), and the exact
+    ``clearance`` (m, the ego's surface distance to the nearest active obstacle)."""
+    position = state.ego[:2]
+    gap = clearance(position, state.obstacle_pos, state.active, params.obstacle_radius)
+    collision = gap < params.collision_distance
+    oob = out_of_bounds(position, params) & ~collision
+    at_goal = jnp.linalg.norm(goal_of(params) - position) < params.goal_radius
+    success = at_goal & ~collision & ~oob
+    terminated = collision | oob | success
+    timeout = (state.step_count >= params.max_steps) & ~terminated
+    return {
+        "success": success,
+        "collision": collision,
+        "out_of_bounds": oob,
+        "timeout": timeout,
+        "terminated": terminated,
+        "clearance": gap,
+    }
+
+
 def step(
     key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict]:
     """Advance one dt. ``action`` (2,) = [accel m/s^2, steer rad] (clipped; NaN -> brake).
 
-    Returns ``(obs, state, reward, done, info)``. ``info`` holds boolean ``success``,
-    ``collision``, ``out_of_bounds``, ``timeout`` (exactly one is true when ``done``; priority
-    collision > out_of_bounds > success > timeout when several happen in the same step),
-    ``terminated`` (a true end, for TD targets) and ``truncated`` (the time limit),
-    ``invalid_action``, the exact ``clearance`` in m, ``d_obs`` (min LiDAR range) and
+    Returns ``(obs, state, reward, done, info)``. ``info`` holds ``episode_end``'s boolean
+    ``success``, ``collision``, ``out_of_bounds``, ``timeout`` (exactly one is true when ``done``;
+    priority collision > out_of_bounds > success > timeout when several happen in the same step)
+    and ``terminated`` (a true end, for TD targets) with the exact ``clearance`` in m; and
+    ``truncated`` (the time limit), ``invalid_action``, ``d_obs`` (min LiDAR range) and
     ``reward_terms`` (the six terms).
     """
     params = EnvParams() if params is None else params
@@ -82,26 +105,15 @@ def step(
     obs = build_observation(observed_ego(state), goal, ranges, hit_velocities)
     d_obs = jnp.min(ranges)
     terms = reward_terms(ego, goal, d_obs, params.collision_distance, params.goal_radius)
-
-    gap = clearance(ego[:2], pos, state.active, params.obstacle_radius)
-    collision = gap < params.collision_distance
-    oob = out_of_bounds(ego[:2], params) & ~collision
-    success = (jnp.linalg.norm(goal - ego[:2]) < params.goal_radius) & ~collision & ~oob
-    terminated = collision | oob | success
-    timeout = (state.step_count >= params.max_steps) & ~terminated
+    ending = episode_end(state, params)
     info = {
-        "success": success,
-        "collision": collision,
-        "out_of_bounds": oob,
-        "timeout": timeout,
-        "terminated": terminated,
-        "truncated": timeout,
+        **ending,
+        "truncated": ending["timeout"],
         "invalid_action": invalid,
-        "clearance": gap,
         "d_obs": d_obs,
         "reward_terms": terms,
     }
-    return obs, state, total_reward(terms), terminated | timeout, info
+    return obs, state, total_reward(terms), ending["terminated"] | ending["timeout"], info
 
 
 def step_autoreset(
