@@ -10,6 +10,7 @@ from raytold_jax.env.environment import (
     step,
     step_autoreset,
 )
+from raytold_jax.env.gymnax_env import CrowdNav
 from raytold_jax.env.lidar import cast_rays, clearance
 from raytold_jax.env.observation import (
     build_observation,
@@ -23,6 +24,7 @@ from raytold_jax.env.types import EnvParams, EnvState
 __all__ = [
     "OUTCOMES",
     "REWARD_TERMS",
+    "CrowdNav",
     "EnvParams",
     "EnvState",
     "bicycle_step",
