@@ -43,19 +43,20 @@ class PlainLineBar(tqdm):
             or (finished and self.n != self._printed_n)
         )
         if due:
-            self.fp.write(f"{self}\n")
-            self.fp.flush()
-            self._printed_n = self.n
+            self._write_line()
         return True
 
     def close(self) -> None:
         """Write the last line if progress moved since the one before; no blank or "\\r"."""
         if not self.disable and self.n != self._printed_n:
-            self.fp.write(f"{self}\n")
-            self.fp.flush()
-            self._printed_n = self.n
+            self._write_line()
         self.leave = False  # tqdm's leave=True path would add an empty line
         super().close()
+
+    def _write_line(self) -> None:
+        self.fp.write(f"{self}\n")
+        self.fp.flush()
+        self._printed_n = self.n
 
 
 def progress_bar(

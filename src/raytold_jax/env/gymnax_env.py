@@ -26,6 +26,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+from jax.typing import DTypeLike
 
 from raytold_jax.env.environment import episode_end, observe, reset, step, step_autoreset
 from raytold_jax.env.observation import ranges_slice
@@ -46,7 +47,7 @@ class Box:
     low: jax.Array | float
     high: jax.Array | float
     shape: tuple[int, ...]
-    dtype: jnp.dtype = jnp.float32
+    dtype: DTypeLike = jnp.float32
 
     def sample(self, key: jax.Array) -> jax.Array:
         """A uniform draw from the box, ``shape`` and ``dtype``."""
