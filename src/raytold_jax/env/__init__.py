@@ -3,12 +3,14 @@
 from raytold_jax.env.dynamics import bicycle_step, crowd_step, sanitize_action, social_force
 from raytold_jax.env.environment import (
     OUTCOMES,
+    episode_end,
     observe,
     out_of_bounds,
     reset,
     step,
     step_autoreset,
 )
+from raytold_jax.env.gymnax_env import CrowdNav
 from raytold_jax.env.lidar import cast_rays, clearance
 from raytold_jax.env.observation import (
     build_observation,
@@ -22,6 +24,7 @@ from raytold_jax.env.types import EnvParams, EnvState
 __all__ = [
     "OUTCOMES",
     "REWARD_TERMS",
+    "CrowdNav",
     "EnvParams",
     "EnvState",
     "bicycle_step",
@@ -29,6 +32,7 @@ __all__ = [
     "cast_rays",
     "clearance",
     "crowd_step",
+    "episode_end",
     "goal_of",
     "observe",
     "observed_ego",
