@@ -9,6 +9,7 @@ one.
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -17,7 +18,7 @@ import jax
 
 from raytold_jax.env import EnvParams, reset
 from raytold_jax.evaluate.cli import DEFAULT_CKPT
-from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
+from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
 from raytold_jax.planner.latent import policy_sequence, terminal_value
 from raytold_jax.planner.mppi import terminal_observations
@@ -105,10 +106,11 @@ def cost_breakdown(
 
 
 def eval_times() -> list[str]:
-    """Wall time of every committed Table II row (what ``make reproduce`` spends per suite)."""
+    """Wall time of every committed Table II row (what ``make reproduce`` spends per perception
+    regime and suite)."""
     lines = []
-    for suite in ("paper", "large"):
-        rows = sorted(Path("results", suite).glob("*.json"))
+    for perception, suite in itertools.product(PERCEPTIONS, ("paper", "large")):
+        rows = sorted(Path("results", perception, suite).glob("*.json"))
         walls = {}
         for path in rows:
             data = json.loads(path.read_text())
@@ -118,8 +120,9 @@ def eval_times() -> list[str]:
             continue
         detail = ", ".join(f"{label} {wall / 60:.1f}" for label, wall in walls.items())
         lines.append(
-            f"`make reproduce`, `{suite}` suite: {sum(walls.values()) / 60:.0f} min for "
-            f"{len(walls)} rows, as recorded in `results/{suite}/*.json` (minutes: {detail}). "
+            f"`make reproduce`, `{perception}` regime, `{suite}` suite: "
+            f"{sum(walls.values()) / 60:.0f} min for {len(walls)} rows, as recorded in "
+            f"`results/{perception}/{suite}/*.json` (minutes: {detail}). "
             "Each is its own run's time: a row run beside another job on the 2 cores takes up "
             "to about twice what it takes alone.\n"
         )

@@ -22,6 +22,8 @@ from plot_trajectories import animate, parse_method, plot_trajectories, record
 from raytold_jax.env import EnvParams
 from raytold_jax.evaluate.cli import build_method
 from raytold_jax.evaluate.table import load_results
+from raytold_jax.planner import PERCEPTIONS
+from raytold_jax.reproducibility import pin_xla_cpu
 
 
 def rank_disagreement(seeds, outcomes: dict[str, np.ndarray], count: int) -> list[int]:
@@ -52,15 +54,20 @@ def subset(run: dict, positions: list[int]) -> dict:
 
 
 def main() -> None:
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--methods", nargs="+", default=["mppi", "raytold:0.1", "raytold:0.2"])
-    parser.add_argument("--results", default="results/paper")
+    parser.add_argument("--perception", default="simulator", choices=PERCEPTIONS)
+    parser.add_argument("--results", default=None, help="default results/<perception>/paper")
     parser.add_argument("--out", default="docs/figure3.png")
     parser.add_argument("--gif", default="docs/raytold_vs_mppi.gif")
     args = parser.parse_args()
     params = EnvParams()
-    methods = [build_method(name, alpha) for name, alpha in map(parse_method, args.methods)]
-    results = load_results(args.results)
+    methods = [
+        build_method(name, alpha, perception=args.perception)
+        for name, alpha in map(parse_method, args.methods)
+    ]
+    results = load_results(args.results or f"results/{args.perception}/paper")
     names = [m.name for m in methods if m.name in results]
     seeds = np.asarray(results["mppi"]["episodes"]["seed"])
     table = {name: results[name]["episodes"]["outcome"] for name in names}

@@ -18,6 +18,8 @@ import numpy as np  # noqa: E402
 from raytold_jax.env import EnvParams  # noqa: E402
 from raytold_jax.evaluate.cli import Method, build_method  # noqa: E402
 from raytold_jax.evaluate.runner import run_episodes  # noqa: E402
+from raytold_jax.planner import PERCEPTIONS  # noqa: E402
+from raytold_jax.reproducibility import pin_xla_cpu  # noqa: E402
 
 METHOD_COLOURS = ["tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink"]
 
@@ -31,7 +33,14 @@ def parse_method(text: str) -> tuple[str, float]:
 def record(methods: list[Method], seeds: list[int], params: EnvParams) -> dict[str, dict]:
     return {
         m.name: run_episodes(
-            m.plan, m.params, seeds, params, m.config.horizon, record=True, desc=m.name
+            m.plan,
+            m.params,
+            seeds,
+            params,
+            m.config.horizon,
+            record=True,
+            desc=m.name,
+            perception=m.config.perception,
         )
         for m in methods
     }
@@ -133,6 +142,7 @@ def animate(runs, labels, params: EnvParams, out: Path, stride: int = 2) -> None
 
 
 def main() -> None:
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -144,12 +154,14 @@ def main() -> None:
         help="METHOD[:ALPHA], METHOD one of mppi, raytold, seeded, policy, latent",
     )
     parser.add_argument("--ckpt", default=None)
+    parser.add_argument("--perception", default="simulator", choices=PERCEPTIONS)
     parser.add_argument("--out", default="docs/trajectories.png")
     parser.add_argument("--gif", default=None, help="also write a GIF of the first seed")
     args = parser.parse_args()
     params = EnvParams()
     methods = [
-        build_method(name, alpha, args.ckpt) for name, alpha in map(parse_method, args.methods)
+        build_method(name, alpha, args.ckpt, perception=args.perception)
+        for name, alpha in map(parse_method, args.methods)
     ]
     runs = record(methods, args.seeds, params)
     labels = {m.name: m.label for m in methods}

@@ -20,15 +20,19 @@ from raytold_jax.env import EnvParams  # noqa: E402
 from raytold_jax.evaluate.cli import build_method  # noqa: E402
 from raytold_jax.evaluate.runner import closed_loop_trace  # noqa: E402
 from raytold_jax.evaluate.suites import parse_seeds  # noqa: E402
+from raytold_jax.planner import PERCEPTIONS  # noqa: E402
+from raytold_jax.reproducibility import pin_xla_cpu  # noqa: E402
 from raytold_jax.told import encode  # noqa: E402
 
 
 def main() -> None:
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seeds", default="0:16", help="START:STOP (paper-suite scenarios)")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--max-points", type=int, default=2500)
     parser.add_argument("--ckpt", default=None)
+    parser.add_argument("--perception", default="simulator", choices=PERCEPTIONS)
     parser.add_argument("--out", default="docs/tsne.png")
     args = parser.parse_args()
     try:
@@ -36,7 +40,7 @@ def main() -> None:
     except ImportError:
         raise SystemExit("plot_tsne needs scikit-learn: pip install -e '.[viz]'") from None
     params = EnvParams()
-    method = build_method("raytold", 0.1, args.ckpt)
+    method = build_method("raytold", 0.1, args.ckpt, perception=args.perception)
     trace = closed_loop_trace(
         method.plan,
         method.params,
@@ -44,6 +48,7 @@ def main() -> None:
         params,
         method.config.horizon,
         args.steps,
+        perception=args.perception,
     )
     # obs[t + 1] is the observation taken after step t, where clearance[t] was measured.
     live = trace["live"][1:]

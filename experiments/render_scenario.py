@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from raytold_jax.env import OUTCOMES, EnvParams, EnvState, reset, step
+from raytold_jax.reproducibility import pin_xla_cpu
 from raytold_jax.viz import render_scene_png
 
 _RESET, _ENV = 0, 1  # the key streams of raytold_jax.evaluate.runner
@@ -41,6 +42,7 @@ def scenario_state(seed: int, steps: int, params: EnvParams) -> tuple[jax.Array,
 
 def main(argv: list[str] | None = None) -> Path:
     """Parse ``argv`` (the command line when None), render, and return the PNG's path."""
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
     parser.add_argument("--steps", type=int, default=0, help="zero-action steps before drawing")

@@ -1,7 +1,8 @@
 """Restrict a method's results to a seed range, so that a partial run of another method on that
 range gets a like-for-like, paired table.
 
-    python experiments/subset_results.py results/large/mppi.json 1000:1250 results/seeds_1000-1250
+    python experiments/subset_results.py results/lidar/large/mppi.json 1000:1250 \
+        results/lidar/seeds_1000-1250
 """
 
 from __future__ import annotations

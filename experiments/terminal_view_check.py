@@ -1,7 +1,9 @@
 """Does the value see at a rollout's end what it was trained on? Compare Phi on the real
-x_{t+H} with Phi on the planner's view of it: the scan of x_t turned into hypotheses and recast
-from the ego's true state at t+H (``predicted_observation``, what RAY-TOLD's terminal value is
-computed on), along closed-loop RAY-TOLD episodes on calibration seeds (never the suites).
+x_{t+H} with Phi on the planner's view of it: the obstacles the planner had at t (the
+simulator's snapshot, or in the lidar regime the scan of x_t turned into hypotheses) predicted
+to t+H and cast from the ego's true state then (``predicted_observation``, what RAY-TOLD's
+terminal value is computed on), along closed-loop RAY-TOLD episodes on calibration seeds (never
+the suites). ``--perception`` picks the regime (default simulator).
 
     python experiments/terminal_view_check.py --ckpt checkpoints/raytold_cpu \\
         --out results/calibration/seeds_100000-100200/shipped/terminal_view_check.json
@@ -48,8 +50,9 @@ def main() -> None:
     then, real = obs[t_idx, n_idx], obs[t_idx + horizon, n_idx]
     t_ahead = horizon * env_params.dt
 
-    view = jax.jit(jax.vmap(lambda a, b: planner_view(a, b[:4], t_ahead, env_params)))
-    viewed = np.asarray(view(jnp.asarray(then), jnp.asarray(real)))
+    snapshot = jax.tree.map(lambda x: jnp.asarray(x[t_idx, n_idx]), trace["obstacles"])
+    view = jax.jit(jax.vmap(lambda a, b, s: planner_view(a, b[:4], t_ahead, env_params, s)))
+    viewed = np.asarray(view(jnp.asarray(then), jnp.asarray(real), snapshot))
     value = jax.jit(lambda o: terminal_value(method.params, o, method.model_cfg))
     phi_real, phi_view = np.asarray(value(jnp.asarray(real))), np.asarray(value(viewed))
     realised = returns[t_idx + horizon, n_idx]
@@ -57,6 +60,7 @@ def main() -> None:
         "seeds": args.seeds,
         "ckpt": method.ckpt,
         "planner": method.label,
+        "perception": method.config.perception,
         "states": len(t_idx),
         "phi_real_mean": float(phi_real.mean()),
         "phi_view_mean": float(phi_view.mean()),
@@ -71,6 +75,12 @@ def main() -> None:
         "return_on_phi_slope_view": float(np.polyfit(phi_view, realised, 1)[0]),
         "scan_real": scan_stats(real, env_params),
         "scan_view": scan_stats(viewed, env_params),
+        "view_vs_real_ranges_mean_abs_m": float(
+            np.abs(
+                np.asarray(split_observation(jnp.asarray(viewed), env_params.n_beams)["ranges"])
+                - np.asarray(split_observation(jnp.asarray(real), env_params.n_beams)["ranges"])
+            ).mean()
+        ),
     }
     write_summary(summary, args.out)
 

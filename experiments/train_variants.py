@@ -25,6 +25,7 @@ import argparse
 import dataclasses
 
 from raytold_jax.planner.config import PlannerConfig
+from raytold_jax.reproducibility import pin_xla_cpu
 from raytold_jax.train.config import TrainConfig, preset
 from raytold_jax.train.loop import train
 
@@ -137,6 +138,7 @@ VARIANTS = {
 
 
 def main() -> None:
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("variant", choices=sorted(VARIANTS))
     parser.add_argument("--seed", type=int, default=0, help="training seed (TrainConfig.seed)")

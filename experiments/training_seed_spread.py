@@ -8,8 +8,8 @@ scenario, their mean success minus the baseline's, and the normal test of its me
 a test of the recipe over new training seeds).
 
     python experiments/training_seed_spread.py \\
-        --baseline results/large/mppi.json \\
-        --rows "seed 0 (shipped)=results/large/raytold_a0.1.json" \\
+        --baseline results/lidar/large/mppi.json \\
+        --rows "seed 0 (shipped)=results/lidar/large/raytold_a0.1.json" \\
                "seed 1=results/training_seeds/cpu-seed1/large/raytold_a0.1.json" \\
         --out results/training_seeds/large.md --plot docs/training_seeds_large.png
 

@@ -27,7 +27,9 @@ from raytold_jax.env import EnvParams  # noqa: E402
 from raytold_jax.evaluate.cli import Method, build_method  # noqa: E402
 from raytold_jax.evaluate.runner import closed_loop_trace  # noqa: E402
 from raytold_jax.evaluate.suites import CALIBRATION_START, calibration_seeds  # noqa: E402
+from raytold_jax.planner import PERCEPTIONS  # noqa: E402
 from raytold_jax.planner.latent import terminal_value  # noqa: E402
+from raytold_jax.reproducibility import pin_xla_cpu  # noqa: E402
 
 
 def discounted_returns(reward: np.ndarray, live: np.ndarray, gamma: float) -> np.ndarray:
@@ -42,11 +44,13 @@ def discounted_returns(reward: np.ndarray, live: np.ndarray, gamma: float) -> np
 
 def raytold_trace_arguments(doc: str, out: str) -> argparse.Namespace:
     """The command line of the closed-loop checks: --seeds (calibration only), --alpha, --ckpt
-    and --out (default ``out``)."""
+    --perception and --out (default ``out``); pins XLA:CPU first."""
+    pin_xla_cpu()
     parser = argparse.ArgumentParser(description=doc)
     parser.add_argument("--seeds", default=f"{CALIBRATION_START}:{CALIBRATION_START + 32}")
     parser.add_argument("--alpha", type=float, default=0.1, help="RAY-TOLD mixture ratio")
     parser.add_argument("--ckpt", default=None)
+    parser.add_argument("--perception", default="simulator", choices=PERCEPTIONS)
     parser.add_argument("--out", default=out)
     args = parser.parse_args()
     try:
@@ -74,9 +78,14 @@ def write_summary(summary: dict, out: str | Path) -> None:
 
 def raytold_trace(args: argparse.Namespace) -> tuple[Method, dict[str, np.ndarray]]:
     """RAY-TOLD (``args.alpha``, model ``args.ckpt``) and its closed-loop trace on the seeds."""
-    method = build_method("raytold", args.alpha, args.ckpt)
+    method = build_method("raytold", args.alpha, args.ckpt, perception=args.perception)
     trace = closed_loop_trace(
-        method.plan, method.params, args.seeds_list, EnvParams(), method.config.horizon
+        method.plan,
+        method.params,
+        args.seeds_list,
+        EnvParams(),
+        method.config.horizon,
+        perception=args.perception,
     )
     return method, trace
 

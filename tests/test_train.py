@@ -152,12 +152,14 @@ def test_planner_behaviour_acts_with_the_model():
     tiny = PlannerConfig(method="raytold", alpha=0.25, num_samples=16, horizon=4, iterations=1)
     cfg = preset("smoke", behaviour="planner", planner=tiny)
     trainer = loop.make_train(cfg)
-    obs, _ = jax.jit(jax.vmap(reset, in_axes=(0, None)))(
+    obs, env_state = jax.jit(jax.vmap(reset, in_axes=(0, None)))(
         jax.random.split(jax.random.key(0), 4), cfg.env
     )
     params = init_params(jax.random.key(1), cfg.told)
     plan_state = init_plan_state(obs, tiny)
-    action, plan_state = jax.jit(trainer.behaviour)(params, obs, plan_state, jax.random.key(2))
+    action, plan_state = jax.jit(trainer.behaviour)(
+        params, obs, env_state, plan_state, jax.random.key(2)
+    )
     assert action.shape == (4, 2) and plan_state.mean.shape == (4, 4, 2)
     assert bool(jnp.all(jnp.isfinite(action))) and float(jnp.max(jnp.abs(action[:, 0]))) <= 3.0
     # The config round-trips through a checkpoint's JSON.
@@ -167,11 +169,11 @@ def test_planner_behaviour_acts_with_the_model():
     # noisy policy the other 2.
     mixed = loop.make_train(dataclasses.replace(cfg, planner_envs=2))
     mixed_action, mixed_state = jax.jit(mixed.behaviour)(
-        params, obs, init_plan_state(obs[:2], tiny), jax.random.key(2)
+        params, obs, env_state, init_plan_state(obs[:2], tiny), jax.random.key(2)
     )
     assert mixed_state.mean.shape == (2, 4, 2)
     policy_action, _ = jax.jit(loop.make_train(preset("smoke")).behaviour)(
-        params, obs, None, jax.random.key(2)
+        params, obs, env_state, None, jax.random.key(2)
     )
     assert not np.allclose(mixed_action[:2], policy_action[:2])
     np.testing.assert_array_equal(mixed_action[2:], policy_action[2:])
@@ -179,6 +181,17 @@ def test_planner_behaviour_acts_with_the_model():
         dataclasses.replace(cfg, planner_envs=5)
     with pytest.raises(ValueError, match="planner_envs"):
         preset("smoke", planner_envs=2)
+
+    # In the simulator regime the planner reads the planner-driven envs' obstacles.
+    sim = tiny.replace(perception="simulator")
+    sim_train = loop.make_train(dataclasses.replace(cfg, planner=sim, planner_envs=2))
+    sim_state = init_plan_state(obs[:2], sim, sim_train.planner_envs_state(env_state))
+    sim_action, sim_state = jax.jit(sim_train.behaviour)(
+        params, obs, env_state, sim_state, jax.random.key(2)
+    )
+    assert sim_state.obstacles.centres.shape == (2, cfg.env.n_slots, 2)
+    np.testing.assert_array_equal(sim_action[2:], policy_action[2:])
+    assert not np.array_equal(sim_action[:2], mixed_action[:2])
 
 
 def test_cli_rejects_a_bad_config_before_training(tmp_path, capsys):

@@ -204,7 +204,9 @@ def closed_loop_trace(
     ``lax.scan``; finished episodes stop there.
 
     Returns (T, N, ...) numpy arrays: ``obs`` (the observation the planner saw before each step,
-    (T, N, 186)), ``mean`` (its warm-start mean before that call, (T, N, H, 2)), ``reward``,
+    (T, N, 186)), ``mean`` (its warm-start mean before that call, (T, N, H, 2)), ``obstacles``
+    (the ``Hypotheses`` snapshot seen with ``obs``, fields (T, N, S, ...); None in the ``lidar``
+    regime), ``reward``,
     ``terminated``, ``collision``, ``clearance`` (m, after the step) and ``live`` (the episode
     had not ended before that step).
     """
@@ -225,6 +227,8 @@ def closed_loop_trace(
         record = {
             "obs": plan_state.obs,
             "mean": plan_state.mean,
+            # The simulator regime's obstacle snapshot seen with ``obs`` (None in the lidar one).
+            "obstacles": plan_state.obstacles,
             "reward": reward,
             "terminated": info["terminated"],
             "collision": info["collision"],

@@ -99,10 +99,16 @@ def predicted_observation(
 
 
 def planner_view(
-    earlier_obs: jax.Array, ego: jax.Array, t_ahead: float | jax.Array, params: EnvParams
+    earlier_obs: jax.Array,
+    ego: jax.Array,
+    t_ahead: float | jax.Array,
+    params: EnvParams,
+    snapshot: Hypotheses | None = None,
 ) -> jax.Array:
     """What a planner that saw ``earlier_obs`` (obs_size,) predicts it would observe at ``ego``
-    (4,) ``t_ahead`` s later: ``predicted_observation`` with that scan's hypotheses and goal."""
+    (4,) ``t_ahead`` s later: ``predicted_observation`` with that observation's goal and the
+    obstacles of its perception regime, the simulator's ``snapshot`` taken with it or, when None,
+    the scan's hypotheses."""
     goal = earlier_obs[:2] + earlier_obs[4:6]
-    hypotheses = hypotheses_from_observation(earlier_obs, params)
+    hypotheses = hypotheses_from_observation(earlier_obs, params) if snapshot is None else snapshot
     return predicted_observation(ego, goal, hypotheses, t_ahead, params)

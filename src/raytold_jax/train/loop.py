@@ -83,15 +83,33 @@ class Trainer:
             key=k_run,
             episode_return=jnp.zeros(cfg.n_envs),
             episode_length=jnp.zeros(cfg.n_envs, jnp.int32),
-            plan_state=init_plan_state(obs[: cfg.n_planner_envs], cfg.planner)
+            plan_state=init_plan_state(
+                obs[: cfg.n_planner_envs],
+                cfg.planner,
+                self.planner_envs_state(env_state),
+            )
             if cfg.n_planner_envs
             else None,
         )
 
+    def planner_envs_state(self, env_state: EnvState) -> EnvState | None:
+        """The planner-driven envs' states, where the planner's perception regime reads the
+        simulator's obstacles; None in the lidar regime (or without a planner)."""
+        planner = self.cfg.planner
+        if planner is None or planner.perception != "simulator":
+            return None
+        return jax.tree.map(lambda x: x[: self.cfg.n_planner_envs], env_state)
+
     def behaviour(
-        self, params: dict, obs: jax.Array, plan_state: PlanState | None, key: jax.Array
+        self,
+        params: dict,
+        obs: jax.Array,
+        env_state: EnvState,
+        plan_state: PlanState | None,
+        key: jax.Array,
     ) -> tuple[jax.Array, PlanState | None]:
-        """The behaviour's actions (n, 2) in env units for observations (n, 186).
+        """The behaviour's actions (n, 2) in env units for observations (n, 186) of the envs in
+        ``env_state``.
 
         The first ``cfg.n_planner_envs`` envs act with the hybrid planner and the current model,
         warm-started from ``plan_state``; the others with a policy-prior sample plus
@@ -106,7 +124,9 @@ class Trainer:
             # fold_in: keys of their own, apart from the policy's split of ``key`` below.
             keys = jax.random.split(jax.random.fold_in(key, 1), n_planner)
             planned, plan_state = jax.vmap(plan, in_axes=(None, 0, 0))(
-                params, observe(plan_state, obs[:n_planner]), keys
+                params,
+                observe(plan_state, obs[:n_planner], self.planner_envs_state(env_state)),
+                keys,
             )
             if n_planner == obs.shape[0]:
                 return planned, plan_state
@@ -145,7 +165,9 @@ class Trainer:
         key, k_act, k_env, k_updates = jax.random.split(carry.key, 4)
         bound = jnp.asarray(cfg.told.action_scale)
         uniform = jax.random.uniform(k_act, (cfg.n_envs, 2), minval=-bound, maxval=bound)
-        acted, plan_state = self.behaviour(carry.agent.params, carry.obs, carry.plan_state, k_act)
+        acted, plan_state = self.behaviour(
+            carry.agent.params, carry.obs, carry.env_state, carry.plan_state, k_act
+        )
         action = jnp.where(random_actions, uniform, acted)
         obs, env_state, reward, done, info, pool = step_envs(
             k_env, carry.env_state, action, carry.pool, cfg.env, cfg.resets_per_step
