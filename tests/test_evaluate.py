@@ -17,6 +17,7 @@ from raytold_jax.evaluate.stats import mcnemar_exact, paired_difference_over_see
 from raytold_jax.evaluate.suites import calibration_seeds, parse_seeds
 from raytold_jax.evaluate.table import load_results, render_table, write_table
 from raytold_jax.planner import PlannerConfig, make_plan
+from raytold_jax.reproducibility import provenance
 
 
 def hand_made_episodes():
@@ -163,6 +164,7 @@ def test_table_matches_json(tmp_path):
             "label": label,
             "metrics": summarize(episodes),
             "episodes": {k: np.asarray(v).tolist() for k, v in episodes.items()},
+            "provenance": provenance("simulator"),  # the same record: the rows pair
         }
         (tmp_path / f"{name}.json").write_text(json.dumps(data))
     table = write_table(tmp_path).read_text()

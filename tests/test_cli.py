@@ -1,0 +1,38 @@
+"""The evaluation command line: one clear line for bad input, and where results go."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from raytold_jax.evaluate.cli import COMMITTED_RESULTS, DEFAULT_RESULTS, main, results_folder
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--seeds", "abc"], "seeds must look like START:STOP, got 'abc'"),
+        (["--seeds", "5:2"], "0 <= START < STOP"),
+        (["--ckpt", "/nonexistent/model"], "no model checkpoint at '/nonexistent/model'"),
+        (["--method", "seeded", "--alpha", "0"], "method 'seeded' needs alpha > 0"),
+        (["--perception", "oracle"], "invalid choice: 'oracle'"),
+    ],
+)
+def test_bad_input_is_one_line_without_a_traceback(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert "error:" in last and message in last and "Traceback" not in err
+
+
+def test_make_eval_never_writes_the_committed_results():
+    assert DEFAULT_RESULTS == "runs/eval" and COMMITTED_RESULTS == "results"
+    assert results_folder(DEFAULT_RESULTS, "paper", perception="simulator") == Path(
+        "runs/eval/simulator/paper"
+    )
+    assert results_folder("results", "large", "5000:5100", "lidar") == Path(
+        "results/lidar/seeds_5000-5100"
+    )
