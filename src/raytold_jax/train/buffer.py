@@ -18,6 +18,15 @@ import jax.numpy as jnp
 from flax import struct
 
 
+# Sampled arrays without a time axis: their B windows lie along axis 0, the others' along axis 1.
+UNTIMED_SAMPLE_KEYS = ("lookback_obs", "has_lookback")
+
+
+def sample_batch_axis(name: str) -> int:
+    """The axis of the B windows in the array ``name`` of ``ReplayBuffer.sample``'s output."""
+    return 0 if name in UNTIMED_SAMPLE_KEYS else 1
+
+
 @struct.dataclass
 class BufferState:
     """Arrays (rows, n_envs, ...) and the ring's write pointer and fill level (in rows)."""

@@ -54,7 +54,9 @@ def save_checkpoint(
 ) -> None:
     """Write the checkpoint of train step ``step`` (asynchronously; ``manager.wait_until_finished``
     blocks until it is on disk). The arrays are copied to host first: the training loop donates
-    the device buffers to its next step while the write is still going on."""
+    the device buffers to its next step while the write is still going on. They are replicated
+    over the devices, so the host copy is the whole state; in a multi-host run every process
+    calls this and orbax writes the host arrays from process 0 alone."""
     state = jax.device_get(_state_tree(agent, step, env_steps, key))
     manager.save(
         step,
@@ -102,11 +104,18 @@ def check_config(stored: dict, cfg: TrainConfig) -> None:
 
 
 def _restore_state(
-    manager: ocp.CheckpointManager, step: int, told: TOLDConfig
+    manager: ocp.CheckpointManager,
+    step: int,
+    told: TOLDConfig,
+    sharding: jax.sharding.Sharding | None = None,
 ) -> tuple[AgentState, int, int, jax.Array]:
     template = jax.eval_shape(
         lambda: _state_tree(init_agent(jax.random.key(0), told), 0, 0, jax.random.key(0))
     )
+    if sharding is not None:  # orbax lays the stored arrays out anew, whatever wrote them
+        template = jax.tree.map(
+            lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), template
+        )
     restored = manager.restore(
         step, args=ocp.args.Composite(state=ocp.args.StandardRestore(template))
     )["state"]
@@ -115,14 +124,18 @@ def _restore_state(
 
 
 def restore_checkpoint(
-    manager: ocp.CheckpointManager, cfg: TrainConfig, step: int | None = None
+    manager: ocp.CheckpointManager,
+    cfg: TrainConfig,
+    step: int | None = None,
+    sharding: jax.sharding.Sharding | None = None,
 ) -> tuple[AgentState, int, int, jax.Array]:
     """Restore (agent, step, env_steps, key) from ``step`` (default: the latest), after checking
-    that it was written under ``cfg``."""
+    that it was written under ``cfg``. With ``sharding`` (e.g. replicated over the training
+    mesh) every array is restored onto those devices, whatever device count wrote it."""
     step = manager.latest_step() if step is None else step
     stored = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
     check_config(stored["config"], cfg)
-    return _restore_state(manager, step, cfg.told)
+    return _restore_state(manager, step, cfg.told, sharding)
 
 
 def load_params(path: str | Path) -> tuple[dict, TOLDConfig]:

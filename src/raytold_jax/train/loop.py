@@ -1,6 +1,12 @@
 """The training loop (SPEC §4): one jitted XLA program per train step, the host only logs and
 checkpoints.
 
+Data-parallel over every device JAX sees (``raytold_jax.distributed``): the envs, their replay
+columns and each update's batch are split over the devices of a 1-axis mesh, the parameters and
+optimiser states are replicated. The step keeps its single-device meaning (the same numbers to
+float tolerance, on any device count); XLA partitions it and averages the gradients over the
+mesh where the loss means over the split batch.
+
 A train step collects one env step from each of the ``n_envs`` envs with the behaviour policy
 (uniform random actions during the first ``seed_steps`` steps), writes the replay buffer and runs
 ``updates_per_step`` gradient updates (none during the seed phase).
@@ -8,6 +14,7 @@ A train step collects one env step from each of the ``n_envs`` envs with the beh
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
@@ -19,14 +26,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh
 from tqdm import tqdm
 
+from raytold_jax.distributed import (
+    check_divisible,
+    data_mesh,
+    is_main_process,
+    replicated,
+    split_along,
+)
 from raytold_jax.env import EnvState
 from raytold_jax.planner import PlanState, init_plan_state, make_plan, observe
 from raytold_jax.planner.hypotheses import planner_view
 from raytold_jax.told.agent import AgentState, init_agent, update
 from raytold_jax.told.networks import denormalize_action, encode, policy_sample
-from raytold_jax.train.buffer import BufferState, ReplayBuffer
+from raytold_jax.train.buffer import BufferState, ReplayBuffer, sample_batch_axis
 from raytold_jax.train.checkpoint import checkpoint_manager, restore_checkpoint, save_checkpoint
 from raytold_jax.train.config import SCHEDULE_FIELDS, TrainConfig
 from raytold_jax.train.envs import ResetPool, init_envs, step_envs
@@ -60,10 +75,50 @@ class Trainer:
     -> (carry, metrics)``, one env step in every env, a buffer write and, where ``learn``,
     ``updates_per_step`` gradient updates. Both flags are traced, so every phase (seed: random
     actions, no update; buffer refill after a resume: policy, no update; training) runs the same
-    compiled program."""
+    compiled program. With a ``mesh``, both lay their output out over it (see ``placed``)."""
 
     cfg: TrainConfig
     buffer: ReplayBuffer
+    mesh: Mesh | None = None
+
+    def placed(self, carry: Carry) -> Carry:
+        """``carry`` constrained to its layout over ``mesh`` (itself without one): env-batched
+        arrays split along their env axis (axis 1 of the replay arrays, whose axis 0 is rows),
+        the agent, RNG key and counters replicated. The planner's warm starts are split too
+        where ``n_planner_envs`` divides over the devices, else replicated."""
+        mesh = self.mesh
+        if mesh is None:
+            return carry
+
+        def along(tree: Any, axis: int) -> Any:
+            return jax.tree.map(lambda x: split_along(mesh, axis, x.ndim), tree)
+
+        def whole(tree: Any) -> Any:
+            return jax.tree.map(lambda _: replicated(mesh), tree)
+
+        split_planner = self.cfg.n_planner_envs % mesh.size == 0
+        layout = Carry(
+            agent=whole(carry.agent),
+            buffer=along(carry.buffer, 1),
+            env_state=along(carry.env_state, 0),
+            obs=along(carry.obs, 0),
+            pool=along(carry.pool, 0),
+            key=replicated(mesh),
+            episode_return=along(carry.episode_return, 0),
+            episode_length=along(carry.episode_length, 0),
+            plan_state=along(carry.plan_state, 0) if split_planner else whole(carry.plan_state),
+        )
+        return jax.lax.with_sharding_constraint(carry, layout)
+
+    def placed_batch(self, batch: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        """A sampled batch split along its B windows over ``mesh`` (itself without one)."""
+        if self.mesh is None:
+            return batch
+        layout = {
+            name: split_along(self.mesh, sample_batch_axis(name), x.ndim)
+            for name, x in batch.items()
+        }
+        return jax.lax.with_sharding_constraint(batch, layout)
 
     def init(self, key: jax.Array) -> Carry:
         cfg = self.cfg
@@ -74,7 +129,7 @@ class Trainer:
         obs, env_state, pool = jax.tree.map(
             lambda x: jnp.asarray(x, x.dtype), (obs, env_state, pool)
         )
-        return Carry(
+        carry = Carry(
             agent=init_agent(k_agent, cfg.told),
             buffer=self.buffer.init(),
             env_state=env_state,
@@ -87,6 +142,7 @@ class Trainer:
             if cfg.n_planner_envs
             else None,
         )
+        return self.placed(carry)
 
     def behaviour(
         self, params: dict, obs: jax.Array, plan_state: PlanState | None, key: jax.Array
@@ -164,7 +220,7 @@ class Trainer:
 
         def one_update(agent: AgentState, k: jax.Array) -> tuple[AgentState, dict]:
             k_sample, k_update = jax.random.split(k)
-            batch = self.buffer.sample(buffer, k_sample, cfg.batch_size)
+            batch = self.placed_batch(self.buffer.sample(buffer, k_sample, cfg.batch_size))
             if not cfg.lookback:
                 return update(agent, batch, k_update)
             # fold_in: the keys above stay those of a run without views.
@@ -216,15 +272,19 @@ class Trainer:
                 mean=jnp.where(done[: cfg.n_planner_envs, None, None], 0.0, plan_state.mean)
             ),
         )
-        return carry, metrics
+        return self.placed(carry), metrics
 
 
-def make_train(cfg: TrainConfig) -> Trainer:
-    """The ``Trainer`` of ``cfg`` (its functions are pure; jit them, donating the carry)."""
+def make_train(cfg: TrainConfig, mesh: Mesh | None = None) -> Trainer:
+    """The ``Trainer`` of ``cfg`` (its functions are pure; jit them, donating the carry), laid
+    out over ``mesh`` if given (``n_envs`` and ``batch_size`` must divide over its devices)."""
+    if mesh is not None:
+        check_divisible("TrainConfig.n_envs", cfg.n_envs, mesh)
+        check_divisible("TrainConfig.batch_size", cfg.batch_size, mesh)
     buffer = ReplayBuffer(
         cfg.buffer_capacity, cfg.n_envs, cfg.told.obs_dim, cfg.told.horizon, lookback=cfg.lookback
     )
-    return Trainer(cfg, buffer)
+    return Trainer(cfg, buffer, mesh)
 
 
 # Jitted once per process and Trainer (static: it is a hashable frozen dataclass), so that a
@@ -276,29 +336,40 @@ def _drop_metrics_after(path: Path, step: int) -> None:
         path.write_text("".join(row + "\n" for row in kept))
 
 
-def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+def train(
+    cfg: TrainConfig, run_dir: str | Path, progress: bool = True, mesh: Mesh | None = None
+) -> dict[str, Any]:
     """Run (or resume) training in ``run_dir`` until ``cfg.total_steps``; returns the last
     logged metrics. Writes ``RUN_DIR/metrics.jsonl`` and checkpoints every ``ckpt_every`` steps.
+
+    Runs data-parallel over ``mesh`` (default: every device of every process; ``n_envs`` and
+    ``batch_size`` must divide over them). A checkpoint holds the whole replicated state, so a
+    run resumes on any device count. In a multi-host run (``distributed.initialize_from_env``)
+    every process calls this with the same arguments and a ``run_dir`` they share; process 0
+    alone writes the metrics and shows progress.
 
     Raises ``TrainingDivergedError`` on a non-finite loss (the last good checkpoint stays) and
     ``checkpoint.ConfigMismatchError`` for a checkpoint written under another config.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    trainer = make_train(_program_config(cfg))
+    mesh = data_mesh() if mesh is None else mesh
+    trainer = make_train(_program_config(cfg), mesh)
+    main = is_main_process()
+    report = print if main else lambda *args, **kwargs: None
     manager = checkpoint_manager(run_dir)
     step = env_steps = 0
     resumed = manager.latest_step() is not None
     if resumed:  # before anything is built, so that a config mismatch fails at once
-        agent, step, env_steps, key = restore_checkpoint(manager, cfg)
+        agent, step, env_steps, key = restore_checkpoint(manager, cfg, sharding=replicated(mesh))
         if step >= cfg.total_steps:
-            print(f"resumed from step {step}: already at total_steps ({cfg.total_steps})")
+            report(f"resumed from step {step}: already at total_steps ({cfg.total_steps})")
             manager.close()
             return {"step": step, "env_steps": env_steps, "updates": int(agent.updates)}
     carry = _init(trainer, jax.random.key(cfg.seed))
     if resumed:
         carry = carry.replace(agent=agent, key=key)
-        print(f"resumed from step {step}", flush=True)
+        report(f"resumed from step {step}", flush=True)
 
     compile_s = None
 
@@ -317,14 +388,14 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
             carry, _ = step_fn(carry, step < cfg.seed_steps, False)
             env_steps += cfg.n_envs
 
-    if resumed:
+    if resumed and main:
         _drop_metrics_after(run_dir / METRICS_FILE, step)
     last_good = manager.latest_step()
     summary: dict[str, Any] = {}
     history: list[tuple[dict, bool]] = []
-    bar = tqdm(total=cfg.total_steps, initial=step, disable=not progress, unit="step")
+    bar = tqdm(total=cfg.total_steps, initial=step, disable=not (progress and main), unit="step")
     tick = time.perf_counter()
-    with (run_dir / METRICS_FILE).open("a") as log:
+    with (run_dir / METRICS_FILE).open("a") if main else contextlib.nullcontext() as log:
         while step < cfg.total_steps:
             seeding = step < cfg.seed_steps
             compiling = compile_s is None
@@ -360,8 +431,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, progress: bool = True) -> dict[
                     f"non-finite {', '.join(bad)} at step {step}: training stopped. The last "
                     f"good checkpoint (step {last_good}) is kept in {run_dir}."
                 )
-            log.write(json.dumps(summary) + "\n")
-            log.flush()
+            if log is not None:
+                log.write(json.dumps(summary) + "\n")
+                log.flush()
             bar.set_postfix(_postfix(summary), refresh=False)
             if step % cfg.ckpt_every == 0 or step == cfg.total_steps:
                 save_checkpoint(manager, cfg, carry.agent, step, env_steps, carry.key)
