@@ -3,6 +3,8 @@ TD-MPC2-style latent planning and RAY-TOLD alpha = 0.1 without its terminal valu
 samples alone), on the ``paper`` and ``large`` suites (``make reproduce``).
 
 Results already in ``results/<suite>/`` are kept unless ``--force``; tables are regenerated.
+Every row runs over all local devices, and over every process of a multi-host launch
+(``RAYTOLD_*`` variables, docs/distributed.md); process 0 writes the files.
 Each row's JSON records its wall time (``make bench-raytold`` sums them per suite).
 """
 
@@ -11,6 +13,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from raytold_jax.distributed import (
+    agree_with_main,
+    initialize_from_env,
+    is_main_process,
+    main_print,
+)
 from raytold_jax.evaluate.cli import build_method, evaluate
 from raytold_jax.evaluate.suites import parse_seeds
 from raytold_jax.evaluate.table import write_table
@@ -33,18 +41,24 @@ def main() -> None:
     parser.add_argument("--results", default="results")
     parser.add_argument("--force", action="store_true", help="re-run rows that already exist")
     args = parser.parse_args()
+    initialize_from_env()
     for suite in args.suites:
         folder = Path(args.results) / suite
         seeds = parse_seeds(suite)
         for method_name, alpha in ROWS:
             method = build_method(method_name, alpha, args.ckpt)
-            if (folder / f"{method.name}.json").exists() and not args.force:
-                print(f"{suite}: {method.name} exists, kept")
+            # Process 0's view of the files, so that every process skips the same rows.
+            exists = bool(agree_with_main((folder / f"{method.name}.json").exists()))
+            if exists and not args.force:
+                main_print(f"{suite}: {method.name} exists, kept")
                 continue
             result = evaluate(method, seeds, folder)
             m = result["metrics"]
-            print(f"{suite}: {method.label}: success {100 * m['success']['rate']:.1f}%", flush=True)
-        print(write_table(folder).read_text())
+            main_print(
+                f"{suite}: {method.label}: success {100 * m['success']['rate']:.1f}%", flush=True
+            )
+        if is_main_process():  # the one process that writes files
+            print(write_table(folder).read_text())
 
 
 if __name__ == "__main__":

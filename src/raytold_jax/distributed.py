@@ -51,9 +51,7 @@ def initialize_from_env(environ: Mapping[str, str] | None = None) -> bool:
     count = _int_variable(ENV_NUM_PROCESSES, given[ENV_NUM_PROCESSES], low=1)
     index = _int_variable(ENV_PROCESS_ID, given[ENV_PROCESS_ID], low=0)
     if index >= count:
-        raise ValueError(
-            f"{ENV_PROCESS_ID} ({index}) must be below {ENV_NUM_PROCESSES} ({count})"
-        )
+        raise ValueError(f"{ENV_PROCESS_ID} ({index}) must be below {ENV_NUM_PROCESSES} ({count})")
     if jax.distributed.is_initialized():
         return True
     jax.distributed.initialize(
@@ -117,6 +115,12 @@ def replicate(tree: Any, mesh: Mesh) -> Any:
 def is_main_process() -> bool:
     """True in the one process (index 0) that writes result files, logs and prints."""
     return jax.process_index() == 0
+
+
+def main_print(*args: Any, **kwargs: Any) -> None:
+    """``print`` in process 0, nothing in the others."""
+    if is_main_process():
+        print(*args, **kwargs)
 
 
 def agree_with_main(value: Any) -> Any:

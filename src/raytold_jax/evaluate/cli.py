@@ -12,9 +12,10 @@ from typing import Any
 import jax
 import numpy as np
 
+from raytold_jax.distributed import initialize_from_env, is_main_process
 from raytold_jax.env import EnvParams, reset
 from raytold_jax.evaluate.metrics import summarize
-from raytold_jax.evaluate.runner import run_episodes
+from raytold_jax.evaluate.sharded import EPISODE_KEYS, run_episodes_everywhere
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
 from raytold_jax.evaluate.table import write_table
 from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
@@ -109,9 +110,10 @@ def plan_latency(method: Method, obs: np.ndarray, repeats: int = 20) -> float:
 def evaluate(
     method: Method, seeds: list[int], out_dir: Path, env_params: EnvParams | None = None
 ) -> dict[str, Any]:
-    """Run, summarise, save ``out_dir/<name>.json`` and regenerate ``out_dir/table.md``."""
+    """Run (over every device of every process), summarise, save ``out_dir/<name>.json`` and
+    regenerate ``out_dir/table.md`` (process 0 writes them)."""
     env_params = env_params or EnvParams()
-    episodes = run_episodes(
+    episodes = run_episodes_everywhere(
         method.plan, method.params, seeds, env_params, method.config.horizon, desc=method.name
     )
     metrics = summarize(episodes, env_params.dt)
@@ -127,21 +129,12 @@ def evaluate(
         "env_params": {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)},
         "ckpt": method.ckpt,
         "metrics": metrics,
-        "episodes": {
-            key: np.asarray(episodes[key]).tolist()
-            for key in (
-                "seed",
-                "outcome",
-                "steps",
-                "min_clearance",
-                "mean_clearance",
-                "path_length",
-            )
-        },
+        "episodes": {key: np.asarray(episodes[key]).tolist() for key in EPISODE_KEYS},
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1))
-    write_table(out_dir)
+    if is_main_process():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1))
+        write_table(out_dir)
     return result
 
 
@@ -189,6 +182,7 @@ def main(argv: list[str] | None = None) -> None:
         help="results root; writes RESULTS/<suite>/ (default results)",
     )
     args = parser.parse_args(argv)
+    initialize_from_env()
     seeds = parse_seeds(args.suite, args.seeds)
     folder = results_folder(args.results, args.suite, args.seeds)
     try:
@@ -196,6 +190,8 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as err:
         parser.error(str(err))
     result = evaluate(method, seeds, folder)
+    if not is_main_process():
+        return
     m = result["metrics"]
     print(
         f"{method.label} on {len(seeds)} scenarios: success {100 * m['success']['rate']:.1f}% "

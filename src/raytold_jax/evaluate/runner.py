@@ -13,8 +13,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
+from raytold_jax.distributed import check_divisible, replicate, shard_batch
 from raytold_jax.env import OUTCOMES, EnvParams, reset, step
 from raytold_jax.planner import PlanState, observe
 
@@ -101,8 +103,11 @@ def run_episodes(
     record: bool = False,
     progress: bool = True,
     desc: str = "episodes",
+    mesh: Mesh | None = None,
 ) -> dict[str, Any]:
-    """Run one episode per seed with ``plan`` until every episode has ended.
+    """Run one episode per seed with ``plan`` until every episode has ended; with ``mesh``, the
+    scenarios are split over its devices (their number must divide over them) and the jitted
+    chunk runs partitioned, each scenario's numbers as on one device.
 
     Returns numpy arrays keyed ``seed``, ``outcome`` (names from OUTCOMES), ``steps``,
     ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` and, with
@@ -124,13 +129,23 @@ def run_episodes(
             "path_length": jnp.zeros(n),
         },
     )
+    devices = 1 if mesh is None else mesh.size
+    if mesh is not None:
+        check_divisible("the number of seeds", n, mesh)
+        model_params = replicate(model_params, mesh)
+
+    def placed(tree: Any) -> Any:
+        return tree if mesh is None else shard_batch(tree, mesh)
+
+    carry, keys = placed((carry, keys))
     start_obstacles = np.asarray(env_state.obstacle_pos)
     active = np.asarray(env_state.active)
     run_chunk = make_episode_chunk(plan, env_params, chunk, record)
     # Batch position -> episode index. Once three quarters of a batch have finished, the live
     # episodes are gathered into a smaller batch (a power of two, padded with copies of a live
-    # one) so that stragglers do not keep every finished episode computing; each new size
-    # compiles once. Recording keeps the full batch so that traces stay aligned.
+    # one, rounded up to a multiple of the devices) so that stragglers do not keep every finished
+    # episode computing; each new size compiles once. Recording keeps the full batch so that
+    # traces stay aligned.
     index = np.arange(n)
     final_flags = np.zeros((n, len(OUTCOMES)), bool)
     final_stats = {key: np.zeros(n, np.asarray(value).dtype) for key, value in carry[4].items()}
@@ -157,11 +172,12 @@ def run_episodes(
                 traces.append(jax.tree.map(np.asarray, trace))
             if recorded.all():
                 break
-            live = np.flatnonzero(~done)
-            if not record and len(done) > 8 and len(live) <= len(done) // 4:
-                size = max(8, 1 << int(np.ceil(np.log2(len(live)))))
+            live = np.flatnonzero(~done)  # not empty: some episode is still unrecorded
+            size = max(8, 1 << int(np.ceil(np.log2(len(live)))))
+            size = -(-size // devices) * devices
+            if not record and len(live) <= len(done) // 4 and size < len(done):
                 positions = np.concatenate([live, np.full(size - len(live), live[0])])
-                carry, keys = jax.tree.map(lambda x, p=positions: x[p], (carry, keys))
+                carry, keys = placed(jax.tree.map(lambda x, p=positions: x[p], (carry, keys)))
                 index = index[positions]
     wall = time.perf_counter() - start
     outcome_flags, stats = final_flags, final_stats

@@ -1,13 +1,19 @@
-"""``python -m raytold_jax.train --preset {cpu,paper,smoke} --run-dir DIR`` (``make train``)."""
+"""``python -m raytold_jax.train --preset {cpu,gpu,paper,smoke} --run-dir DIR`` (``make train``).
+
+Trains on every device JAX sees; a multi-host run starts every process with the ``RAYTOLD_*``
+variables of ``raytold_jax.distributed`` (docs/distributed.md)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
+import jax
+
+from raytold_jax.distributed import data_mesh, initialize_from_env, main_print
 from raytold_jax.train.checkpoint import ConfigMismatchError
 from raytold_jax.train.config import BEHAVIOURS, PRESETS, preset
-from raytold_jax.train.loop import TrainingDivergedError, train
+from raytold_jax.train.loop import TrainingDivergedError, check_mesh, train
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,6 +38,10 @@ def main(argv: list[str] | None = None) -> int:
         "policy the rest (default: all)",
     )
     args = parser.parse_args(argv)
+    try:
+        initialize_from_env()
+    except ValueError as err:
+        parser.error(str(err))
     overrides = {}
     if args.planner_envs is not None:
         overrides["planner_envs"] = args.planner_envs
@@ -41,12 +51,14 @@ def main(argv: list[str] | None = None) -> int:
         overrides["seed"] = args.seed
     try:
         cfg = preset(args.preset, behaviour=args.behaviour, **overrides)
+        check_mesh(cfg, data_mesh())
     except ValueError as err:
         parser.error(str(err))
     run_dir = args.run_dir or f"runs/{args.preset}"
-    print(
+    main_print(
         f"preset {args.preset}: {cfg.total_steps} steps x {cfg.n_envs} envs "
-        f"({cfg.env_steps} env steps), {cfg.updates_per_step} update(s)/step -> {run_dir}",
+        f"({cfg.env_steps} env steps), {cfg.updates_per_step} update(s)/step on "
+        f"{jax.device_count()} device(s) of {jax.process_count()} process(es) -> {run_dir}",
         flush=True,
     )
     try:
@@ -56,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     rate = summary.get("success_rate")
     rate = "-" if rate is None else f"{rate:.2f}"
-    print(f"done: step {summary['step']}, training success rate of the last interval {rate}")
+    main_print(f"done: step {summary['step']}, training success rate of the last interval {rate}")
     return 0
 
 

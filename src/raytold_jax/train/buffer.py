@@ -17,7 +17,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-
 # Sampled arrays without a time axis: their B windows lie along axis 0, the others' along axis 1.
 UNTIMED_SAMPLE_KEYS = ("lookback_obs", "has_lookback")
 

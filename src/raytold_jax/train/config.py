@@ -1,4 +1,4 @@
-"""Training configuration and the ``paper`` / ``cpu`` / ``smoke`` presets (SPEC §3-§4)."""
+"""Training configuration and the ``paper`` / ``gpu`` / ``cpu`` / ``smoke`` presets (SPEC §3-§4)."""
 
 from __future__ import annotations
 
@@ -206,6 +206,22 @@ def _paper() -> TrainConfig:
     return TrainConfig()
 
 
+def _gpu() -> TrainConfig:
+    # Table I's model, learning rate and update rule, sized for one large GPU (80-140 GB): 4x
+    # the envs and the batch, the buffer grown with the envs (1 M transitions = 976 rows of 1024
+    # envs, 1.5 GB of observations) and the resets with them. 500 000 steps = 500 000 updates,
+    # the scale at which TD-MPC2 models converge. Divides over 1, 2, 4, 8 ... devices.
+    return TrainConfig(
+        n_envs=1024,
+        batch_size=1024,
+        buffer_capacity=1_000_000,
+        total_steps=500_000,
+        resets_per_step=64,
+        log_every=500,
+        ckpt_every=5_000,
+    )
+
+
 def _cpu() -> TrainConfig:
     # Sized for <= 60 min on a 2-core CPU (see BENCHMARKS.md): the cpu model preset (smaller
     # MLPs, SiLU, 2 Q heads), 16 envs, one update per step.
@@ -239,7 +255,7 @@ def _smoke() -> TrainConfig:
     )
 
 
-PRESETS = {"paper": _paper, "cpu": _cpu, "smoke": _smoke}
+PRESETS = {"paper": _paper, "gpu": _gpu, "cpu": _cpu, "smoke": _smoke}
 # The planner that ``behaviour="planner"`` uses unless told otherwise: RAY-TOLD at the paper's
 # best mixture ratio (Table II).
 DEFAULT_PLANNER_ALPHA = 0.1

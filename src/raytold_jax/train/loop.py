@@ -33,6 +33,7 @@ from raytold_jax.distributed import (
     check_divisible,
     data_mesh,
     is_main_process,
+    main_print,
     replicated,
     split_along,
 )
@@ -275,12 +276,19 @@ class Trainer:
         return self.placed(carry), metrics
 
 
+def check_mesh(cfg: TrainConfig, mesh: Mesh) -> None:
+    """``ValueError`` naming the field unless ``n_envs`` and ``batch_size`` divide over the
+    devices of ``mesh`` (each device steps its share of the envs and updates on its share of the
+    batch)."""
+    check_divisible("TrainConfig.n_envs", cfg.n_envs, mesh)
+    check_divisible("TrainConfig.batch_size", cfg.batch_size, mesh)
+
+
 def make_train(cfg: TrainConfig, mesh: Mesh | None = None) -> Trainer:
     """The ``Trainer`` of ``cfg`` (its functions are pure; jit them, donating the carry), laid
-    out over ``mesh`` if given (``n_envs`` and ``batch_size`` must divide over its devices)."""
+    out over ``mesh`` if given (see ``check_mesh``)."""
     if mesh is not None:
-        check_divisible("TrainConfig.n_envs", cfg.n_envs, mesh)
-        check_divisible("TrainConfig.batch_size", cfg.batch_size, mesh)
+        check_mesh(cfg, mesh)
     buffer = ReplayBuffer(
         cfg.buffer_capacity, cfg.n_envs, cfg.told.obs_dim, cfg.told.horizon, lookback=cfg.lookback
     )
@@ -356,20 +364,19 @@ def train(
     mesh = data_mesh() if mesh is None else mesh
     trainer = make_train(_program_config(cfg), mesh)
     main = is_main_process()
-    report = print if main else lambda *args, **kwargs: None
     manager = checkpoint_manager(run_dir)
     step = env_steps = 0
     resumed = manager.latest_step() is not None
     if resumed:  # before anything is built, so that a config mismatch fails at once
         agent, step, env_steps, key = restore_checkpoint(manager, cfg, sharding=replicated(mesh))
         if step >= cfg.total_steps:
-            report(f"resumed from step {step}: already at total_steps ({cfg.total_steps})")
+            main_print(f"resumed from step {step}: already at total_steps ({cfg.total_steps})")
             manager.close()
             return {"step": step, "env_steps": env_steps, "updates": int(agent.updates)}
     carry = _init(trainer, jax.random.key(cfg.seed))
     if resumed:
         carry = carry.replace(agent=agent, key=key)
-        report(f"resumed from step {step}", flush=True)
+        main_print(f"resumed from step {step}", flush=True)
 
     compile_s = None
 
