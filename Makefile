@@ -11,9 +11,10 @@ ALPHA ?= 0.1
 SUITE ?= paper
 SEEDS ?=
 CKPT ?=
+OUT ?= runs/bench_gpu
 
 .PHONY: setup test lint format train eval reproduce table bench bench-env bench-plan bench-train \
-	bench-raytold clean
+	bench-raytold bench-gpu bench-distributed clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -57,6 +58,13 @@ bench-train: $(STAMP)
 
 bench-raytold: $(STAMP)
 	$(PY) benchmarks/bench_raytold.py
+
+bench-distributed: $(STAMP)
+	$(PY) benchmarks/bench_distributed.py
+
+# On a GPU machine whose Python already has a CUDA jax and the dependencies: no venv, no network.
+bench-gpu:
+	PYTHONPATH=src $(PYTHON) benchmarks/bench_gpu.py --out $(OUT)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

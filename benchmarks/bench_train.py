@@ -37,16 +37,18 @@ COMMAND = "make bench-train"
 PRESETS = ("cpu", "paper")
 
 
-def worker(name: str, quick: bool) -> dict:
-    """Measure one preset in this process; returns the figures as a dict."""
+def worker(name: str, quick: bool, sharded: bool = True) -> dict:
+    """Measure one preset in this process; returns the figures as a dict. ``sharded``: the
+    program laid out over every device (``loop.train``'s), else the plain one-device program."""
     import jax
     import jax.numpy as jnp
 
+    from raytold_jax.distributed import data_mesh
     from raytold_jax.train.config import preset
     from raytold_jax.train.loop import make_train
 
     cfg = preset(name)
-    trainer = make_train(cfg)
+    trainer = make_train(cfg, data_mesh() if sharded else None)
     carry = jax.jit(trainer.init)(jax.random.key(0))
     yes, no = jnp.bool_(True), jnp.bool_(False)
     start = time.perf_counter()
@@ -55,19 +57,20 @@ def worker(name: str, quick: bool) -> dict:
     for _ in range(cfg.seed_steps):
         carry, _ = step(carry, yes, no)
     state = {"carry": carry}
-    number = 2 if name == "paper" else 10
+    number = 2 if cfg.n_envs >= 256 and jax.default_backend() == "cpu" else 10
 
     def run(learn: jax.Array) -> None:
         for _ in range(number):
             state["carry"], metrics = step(state["carry"], no, learn)
         jax.block_until_ready(metrics)
 
-    repeats = 3 if quick else (5 if name == "paper" else 9)
+    repeats = 3 if quick else (5 if number == 2 else 9)
     timings = interleaved({"train": lambda: run(yes), "collect": lambda: run(no)}, repeats)
     train_s = timings["train"].median / number
     collect_s = timings["collect"].median / number
     return {
         "preset": name,
+        "devices": jax.device_count(),
         "n_envs": cfg.n_envs,
         "batch_size": cfg.batch_size,
         "hidden_dim": cfg.told.hidden_dim,
