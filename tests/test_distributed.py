@@ -112,6 +112,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow
 def test_four_devices_train_like_one_evaluate_like_one_and_resume_on_one(tmp_path):
     """On 4 forced devices: a clear error for envs that do not divide; 20 smoke train steps give
     the parameters a 1-device run gives (same seeds, same global batch); 8 seeds evaluate as
@@ -161,6 +162,7 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_two_processes_on_localhost_train_and_evaluate(tmp_path):
     """Two processes of two forced devices each (a 4-device mesh over 2 hosts) train 20 smoke
     steps into one run directory and evaluate 6 seeds split over both; every process gets the
