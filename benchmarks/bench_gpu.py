@@ -83,7 +83,7 @@ def train_for(name: str, seconds: float, step_s: float, run_dir: Path) -> dict:
     cfg = preset(name, total_steps=steps, log_every=log_every, ckpt_every=steps)
     start = time.perf_counter()
     summary = train(cfg, run_dir, progress=False)
-    return {"preset": name, "steps": steps, "wall_s": time.perf_counter() - start, **summary}
+    return {**summary, "preset": name, "steps": steps, "run_wall_s": time.perf_counter() - start}
 
 
 def main() -> int:
@@ -164,8 +164,9 @@ def report(figures: dict) -> str:
             markdown_table(
                 ["train step", "per step", "updates/s", "env-steps/s", "compile"], train_rows
             ),
-            f"Training `{run['preset']}`: {run['steps']} steps in {run['wall_s']:.0f} s, "
-            f"{run.get('updates', 0)} updates; last interval: success rate "
+            f"Training `{run['preset']}`: {run['steps']} steps in {run['run_wall_s']:.0f} s "
+            f"(compile included), {run['updates']} updates; last logged interval: "
+            f"{run.get('updates_per_s', 0):.3g} updates/s, training success rate "
             f"{run.get('success_rate')}, model loss {run.get('model_loss')}.",
         ]
     )
