@@ -40,7 +40,8 @@ from raytold_jax.train.config import preset
 from raytold_jax.train.loop import train
 cfg = preset("smoke", total_steps=20)
 env_params = EnvParams(max_steps=30)
-plan = make_plan(PlannerConfig(num_samples=16, horizon=5, iterations=1), env_params)
+planner_cfg = PlannerConfig(num_samples=16, horizon=5, iterations=1)
+plan = make_plan(planner_cfg, env_params)
 """
 
 
@@ -138,20 +139,22 @@ def test_four_devices_train_like_one_evaluate_like_one_and_resume_on_one(tmp_pat
 
 
 TWO_PROCESS_RUN = """
+from pathlib import Path
 from raytold_jax.distributed import initialize_from_env
+from raytold_jax.evaluate.cli import Method, evaluate
 from raytold_jax.evaluate.runner import run_episodes
-from raytold_jax.evaluate.sharded import run_episodes_everywhere
 initialize_from_env()
 summary = train(cfg, sys.argv[1], progress=False)
 seeds = [3, 4, 5, 6, 7, 8]
-everywhere = run_episodes_everywhere(plan, None, seeds, env_params, horizon=5, progress=False)
+method = Method("tiny", "tiny MPPI", plan, None, planner_cfg, None)
+everywhere = evaluate(method, seeds, Path(sys.argv[2]), env_params)["episodes"]
 here = run_episodes(plan, None, seeds, env_params, horizon=5, progress=False)
 print(json.dumps({
     "process": jax.process_index(),
     "devices": [jax.device_count(), jax.local_device_count()],
     "step": summary["step"],
-    "outcome": [everywhere["outcome"].tolist(), here["outcome"].tolist()],
-    "steps": [everywhere["steps"].tolist(), here["steps"].tolist()],
+    "outcome": [everywhere["outcome"], here["outcome"].tolist()],
+    "steps": [everywhere["steps"], here["steps"].tolist()],
 }))
 """
 
@@ -165,13 +168,14 @@ def free_port() -> int:
 @pytest.mark.slow
 def test_two_processes_on_localhost_train_and_evaluate(tmp_path):
     """Two processes of two forced devices each (a 4-device mesh over 2 hosts) train 20 smoke
-    steps into one run directory and evaluate 6 seeds split over both; every process gets the
-    episodes one process alone would, and the metrics are written once."""
+    steps into one run directory and evaluate 6 seeds split over both (``make eval``'s
+    ``evaluate``); every process gets the episodes one process alone would, and the metrics and
+    the result file are written once, as a single host writes them."""
     coordinator = f"127.0.0.1:{free_port()}"
     processes = [
         run_python(
             TWO_PROCESS_RUN,
-            [str(tmp_path / "run")],
+            [str(tmp_path / "run"), str(tmp_path / "results")],
             "--xla_force_host_platform_device_count=2",
             {ENV_COORDINATOR: coordinator, ENV_NUM_PROCESSES: "2", ENV_PROCESS_ID: str(i)},
         )
@@ -186,3 +190,8 @@ def test_two_processes_on_localhost_train_and_evaluate(tmp_path):
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(line)["step"] for line in lines] == [10, 20]
     assert (tmp_path / "run" / "checkpoints" / "20").is_dir()
+    written = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    assert written["episodes"]["seed"] == [3, 4, 5, 6, 7, 8]
+    assert written["episodes"]["outcome"] == outs[0]["outcome"][0]
+    assert written["metrics"]["episodes"] == 6
+    assert (tmp_path / "results" / "table.md").exists()
