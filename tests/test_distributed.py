@@ -14,6 +14,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,11 +23,13 @@ from raytold_jax.distributed import (
     ENV_COORDINATOR,
     ENV_NUM_PROCESSES,
     ENV_PROCESS_ID,
+    check_divisible,
     initialize_from_env,
 )
 from raytold_jax.evaluate.sharded import process_shares
 
-SRC = str(Path(__file__).resolve().parents[1] / "src")
+ROOT = Path(__file__).resolve().parents[1]
+SRC = str(ROOT / "src")
 FOUR_DEVICES = "--xla_force_host_platform_device_count=4"
 
 # Shared by the subprocesses: the smoke preset and a tiny planner on short episodes.
@@ -74,6 +77,23 @@ def test_single_host_needs_no_setting_and_bad_settings_are_named():
         initialize_from_env({**full, ENV_PROCESS_ID: "first"})
     with pytest.raises(ValueError, match=f"{ENV_PROCESS_ID} \\(2\\) must be below"):
         initialize_from_env({**full, ENV_PROCESS_ID: "2"})
+
+
+def test_a_split_that_does_not_divide_names_the_field():
+    four_devices = SimpleNamespace(size=4)  # check_divisible reads only the device count
+    check_divisible("TrainConfig.batch_size", 16, four_devices)
+    with pytest.raises(ValueError, match=r"TrainConfig.n_envs \(6\) must be a multiple of the"):
+        check_divisible("TrainConfig.n_envs", 6, four_devices)
+
+
+def test_bench_gpu_stops_at_once_without_a_gpu(tmp_path):
+    script = ROOT / "benchmarks" / "bench_gpu.py"
+    env = {**os.environ, "PYTHONPATH": SRC, "JAX_PLATFORMS": "cpu"}
+    args = [sys.executable, str(script), "--out", str(tmp_path / "out")]
+    done = subprocess.run(args, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert "no GPU" in done.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_process_shares_are_equal_contiguous_and_divide_over_the_devices():
@@ -140,6 +160,7 @@ def test_four_devices_train_like_one_evaluate_like_one_and_resume_on_one(tmp_pat
 
 TWO_PROCESS_RUN = """
 from pathlib import Path
+from types import SimpleNamespace
 from raytold_jax.distributed import initialize_from_env
 from raytold_jax.evaluate.cli import Method, evaluate
 from raytold_jax.evaluate.runner import run_episodes
