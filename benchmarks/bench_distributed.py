@@ -23,6 +23,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -50,8 +51,16 @@ def train_worker(sharded: bool, quick: bool) -> dict:
     return worker("cpu", quick, sharded=sharded)
 
 
-def eval_worker(sharded: bool) -> dict:
-    """Env-steps/s of MPPI on ``EVAL_SEEDS`` scenarios (second run: the first compiles)."""
+def eval_worker(sharded: bool, cache_dir: str) -> dict:
+    """Env-steps/s of MPPI on ``EVAL_SEEDS`` scenarios. ``run_episodes`` jits its chunk anew
+    per call and per compacted batch size, so the first run fills a persistent compilation
+    cache in ``cache_dir`` and the timed second run loads its programs from there."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", cache_dir)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
     from raytold_jax.env import EnvParams
     from raytold_jax.evaluate.runner import run_episodes
     from raytold_jax.evaluate.sharded import run_episodes_everywhere
@@ -123,7 +132,11 @@ def main() -> None:
         else:
             what, layout = kind.split(":")
             sharded = layout != "plain"
-            figures = train_worker(sharded, quick) if what == "train" else eval_worker(sharded)
+            if what == "train":
+                figures = train_worker(sharded, quick)
+            else:
+                with tempfile.TemporaryDirectory() as cache_dir:
+                    figures = eval_worker(sharded, cache_dir)
             print(json.dumps(figures))
         return
     layouts = [("plain", None), ("sharded", 1), ("sharded", 2)]
@@ -178,7 +191,8 @@ def main() -> None:
                 "the partitioned programs (collectives, per-device launches, resharding), not a "
                 "speed-up. Train step: the `cpu` preset (16 envs, batch 128), medians after the "
                 f"seed phase. Evaluation: MPPI (K = 256, H = 30, M = 3), {EVAL_SEEDS} scenarios "
-                f"capped at {EVAL_MAX_STEPS} steps, second run of each.",
+                f"capped at {EVAL_MAX_STEPS} steps, the second of two runs (its programs loaded "
+                "from a persistent compilation cache the first filled).",
                 "",
                 markdown_table(
                     [
