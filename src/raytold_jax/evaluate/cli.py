@@ -182,7 +182,10 @@ def main(argv: list[str] | None = None) -> None:
         help="results root; writes RESULTS/<suite>/ (default results)",
     )
     args = parser.parse_args(argv)
-    initialize_from_env()
+    try:
+        initialize_from_env()
+    except ValueError as err:
+        parser.error(str(err))
     seeds = parse_seeds(args.suite, args.seeds)
     folder = results_folder(args.results, args.suite, args.seeds)
     try:
