@@ -214,7 +214,7 @@ def main() -> None:
                 f"{ALLGATHER_REPEATS - 1}); the `cpu` train step over the 2-process mesh "
                 f"{fmt_ms(host_step)}, against {fmt_ms(two_forced)} on 2 forced devices in one "
                 f"process: crossing processes (gloo over TCP) adds "
-                f"{1e3 * (host_step - two_forced):+.1f} ms per step.",
+                f"{1e3 * (host_step - two_forced):.1f} ms per step.",
             ],
         )
     )
