@@ -4,13 +4,21 @@ samples alone), on the ``paper`` and ``large`` suites, in both perception regime
 (``make reproduce``), under the pinned XLA:CPU flags.
 
 Results already in ``results/<perception>/<suite>/`` are kept unless ``--force``; tables are
-regenerated. Each row's JSON records its wall time and how it was made (``provenance``).
+regenerated. Every row runs over all local devices, and over every process of a multi-host
+launch (``RAYTOLD_*`` variables, docs/distributed.md); process 0 writes the files. Each row's
+JSON records its wall time and how it was made (``provenance``).
 """
 
 from __future__ import annotations
 
 import argparse
 
+from raytold_jax.distributed import (
+    agree_with_main,
+    initialize_from_env,
+    is_main_process,
+    main_print,
+)
 from raytold_jax.evaluate.cli import COMMITTED_RESULTS, build_method, evaluate, results_folder
 from raytold_jax.evaluate.suites import parse_seeds
 from raytold_jax.evaluate.table import write_table
@@ -37,6 +45,7 @@ def main() -> None:
     parser.add_argument("--results", default=COMMITTED_RESULTS)
     parser.add_argument("--force", action="store_true", help="re-run rows that already exist")
     args = parser.parse_args()
+    initialize_from_env()
     for perception in args.perceptions:
         for suite in args.suites:
             folder = results_folder(args.results, suite, perception=perception)
@@ -44,13 +53,16 @@ def main() -> None:
             for method_name, alpha in ROWS:
                 method = build_method(method_name, alpha, args.ckpt, perception=perception)
                 where = f"{perception}/{suite}"
-                if (folder / f"{method.name}.json").exists() and not args.force:
-                    print(f"{where}: {method.name} exists, kept")
+                # Process 0's view of the files, so that every process skips the same rows.
+                exists = bool(agree_with_main((folder / f"{method.name}.json").exists()))
+                if exists and not args.force:
+                    main_print(f"{where}: {method.name} exists, kept")
                     continue
                 result = evaluate(method, seeds, folder)
                 rate = 100 * result["metrics"]["success"]["rate"]
-                print(f"{where}: {method.label}: success {rate:.1f}%", flush=True)
-            print(write_table(folder).read_text())
+                main_print(f"{where}: {method.label}: success {rate:.1f}%", flush=True)
+            if is_main_process():  # the one process that writes files
+                print(write_table(folder).read_text())
 
 
 if __name__ == "__main__":

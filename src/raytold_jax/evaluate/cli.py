@@ -13,9 +13,10 @@ from typing import Any
 import jax
 import numpy as np
 
+from raytold_jax.distributed import initialize_from_env, is_main_process
 from raytold_jax.env import EnvParams, reset
 from raytold_jax.evaluate.metrics import summarize
-from raytold_jax.evaluate.runner import run_episodes
+from raytold_jax.evaluate.sharded import EPISODE_KEYS, run_episodes_everywhere
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
 from raytold_jax.evaluate.table import write_table
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
@@ -127,9 +128,10 @@ def plan_latency(method: Method, env_params: EnvParams, repeats: int = 20) -> fl
 def evaluate(
     method: Method, seeds: list[int], out_dir: Path, env_params: EnvParams | None = None
 ) -> dict[str, Any]:
-    """Run, summarise, save ``out_dir/<name>.json`` and regenerate ``out_dir/table.md``."""
+    """Run (over every device of every process), summarise, save ``out_dir/<name>.json`` and
+    regenerate ``out_dir/table.md`` (process 0 writes them)."""
     env_params = env_params or EnvParams()
-    episodes = run_episodes(
+    episodes = run_episodes_everywhere(
         method.plan,
         method.params,
         seeds,
@@ -151,21 +153,12 @@ def evaluate(
         "ckpt": method.ckpt,
         "provenance": provenance(method.config.perception),
         "metrics": metrics,
-        "episodes": {
-            key: np.asarray(episodes[key]).tolist()
-            for key in (
-                "seed",
-                "outcome",
-                "steps",
-                "min_clearance",
-                "mean_clearance",
-                "path_length",
-            )
-        },
+        "episodes": {key: np.asarray(episodes[key]).tolist() for key in EPISODE_KEYS},
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1))
-    write_table(out_dir)
+    if is_main_process():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1))
+        write_table(out_dir)
     return result
 
 
@@ -228,6 +221,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     try:
+        initialize_from_env()
+    except ValueError as err:
+        parser.error(str(err))
+    try:
         seeds = parse_seeds(args.suite, args.seeds)
         method = build_method(
             args.method,
@@ -240,6 +237,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(str(err))
     folder = results_folder(args.results, args.suite, args.seeds, args.perception)
     result = evaluate(method, seeds, folder)
+    if not is_main_process():
+        return
     m = result["metrics"]
     print(
         f"{method.label}, {args.perception} perception, on {len(seeds)} scenarios: "
