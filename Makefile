@@ -12,7 +12,7 @@ SUITE ?= paper
 SEEDS ?=
 CKPT ?=
 
-.PHONY: setup test lint format train eval reproduce table bench bench-env bench-plan bench-train \
+.PHONY: setup test test-slow test-all lint format train eval reproduce table bench bench-env bench-plan bench-train \
 	bench-raytold clean
 
 $(STAMP): pyproject.toml
@@ -23,7 +23,16 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# `make test` leaves out the checks marked slow (full-size planners, long runs; see
+# docs/testing.md); `make test-slow` runs only those (pytest's exit code 5, "no tests collected",
+# counts as a pass there: nothing may be marked slow), `make test-all` everything.
 test: $(STAMP)
+	$(PY) -m pytest tests -m "not slow"
+
+test-slow: $(STAMP)
+	$(PY) -m pytest tests -m slow || [ $$? -eq 5 ]
+
+test-all: $(STAMP)
 	$(PY) -m pytest tests
 
 lint: $(STAMP)

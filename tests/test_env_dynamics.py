@@ -313,6 +313,7 @@ def long_crowd(params, arenas):
     return s, carry, time.perf_counter() - start
 
 
+@pytest.mark.slow  # a 300 s soak of 256 full crowds: run time, not compile time
 def test_long_crowd_run_stays_inside_finite_and_moving(long_crowd, params):
     s, (pos, vel, wp, stats), seconds = long_crowd
     # ~12 s (compile included) on an idle 2-core CPU; the bound only catches gross regressions

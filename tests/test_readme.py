@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -19,6 +21,7 @@ def readme_example() -> str:
     return block.group(1)
 
 
+@pytest.mark.slow  # the example as written: the paper-size planner (K=256, H=30, M=3) on 8 envs
 def test_readme_example_runs(monkeypatch):
     monkeypatch.chdir(ROOT)  # the example loads the shipped checkpoint by relative path
     namespace: dict = {}
