@@ -38,6 +38,9 @@ from raytold_jax.told.normalize import feature_dim, normalize_observation
 # Tiny networks keep compile and run time low; the shapes of the real ones are tested the same.
 TINY = TOLDConfig(latent_dim=32, hidden_dim=64, encoder_dim=64, num_q=3, activation="silu", lr=3e-3)
 BOUND = np.array([3.0, math.pi / 4])
+# One compiled update for every (agent, batch, key) of the same shapes below: the overfitting
+# loop and the view tests' batches without views share one program, those with views another.
+jit_update = jax.jit(update)
 
 
 @pytest.fixture(scope="module")
@@ -199,15 +202,11 @@ def test_update_overfits_a_fixed_small_batch(env_obs):
         "valid": jnp.ones((h, b)),
     }
     agent = init_agent(jax.random.key(0), TINY)
-
-    @jax.jit
-    def many(agent, key):
-        def body(a, k):
-            return update(a, batch, k)
-
-        return jax.lax.scan(body, agent, jax.random.split(key, 150))
-
-    agent, metrics = many(agent, jax.random.key(1))
+    history = []
+    for k in jax.random.split(jax.random.key(1), 150):
+        agent, step_metrics = jit_update(agent, batch, k)
+        history.append(step_metrics)
+    metrics = jax.tree.map(lambda *v: jnp.stack(v), *history)
     first = {k: float(v[0]) for k, v in metrics.items()}
     last = {k: float(jnp.mean(v[-5:])) for k, v in metrics.items()}
     assert all(np.all(np.isfinite(v)) for v in metrics.values())
@@ -238,7 +237,10 @@ def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
     views = env_obs[::-1]
     agent = init_agent(jax.random.key(0), TINY)
     key = jax.random.key(3)
-    run = jax.jit(lambda batch: update(agent, batch, key)[1])
+
+    def run(batch):
+        return jit_update(agent, batch, key)[1]
+
     plain = run(batch)
     unweighted = run({**batch, "view_obs": views, "view_weight": jnp.zeros(b)})
     weighted = run({**batch, "view_obs": views, "view_weight": jnp.ones(b)})
