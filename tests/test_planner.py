@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -66,11 +68,22 @@ INERT = EnvParams(
 )
 
 
-def run_episode(plan, state: EnvState, params: EnvParams, steps: int = 300):
-    """Closed loop of ``plan`` and ``step``; returns (ego trajectory (T, 4), infos)."""
-    obs = observe(state, params)
-    plan_state = init_plan_state(obs, CFG)
+@pytest.fixture(scope="module")
+def run_episode(plan):
+    """``run_episode(state, params)``: 300 closed-loop steps of ``plan`` and ``step``; returns
+    (ego trajectory (T, 4), success, collision). One compiled program for every state and every
+    ``EnvParams`` with the same static fields."""
+    closed_loop = jax.jit(functools.partial(_closed_loop, plan))
 
+    def run(state: EnvState, params: EnvParams):
+        plan_state = init_plan_state(observe(state, params), CFG)
+        ego, success, collision = closed_loop(state, plan_state, params)
+        return np.asarray(ego), bool(success.any()), bool(collision.any())
+
+    return run
+
+
+def _closed_loop(plan, state: EnvState, plan_state, params: EnvParams, steps: int = 300):
     def body(carry, t):
         env_state, plan_state, done = carry
         action, plan_state = plan(None, plan_state, jax.random.PRNGKey(t))
@@ -82,10 +95,9 @@ def run_episode(plan, state: EnvState, params: EnvParams, steps: int = 300):
         out = (env_state.ego, info["success"] & ~done, info["collision"] & ~done, done)
         return (env_state, plan_state, done | finished), out
 
-    _, (ego, success, collision, done) = jax.jit(
-        lambda s, p: jax.lax.scan(body, (s, p, jnp.bool_(False)), jnp.arange(steps))
-    )(state, plan_state)
-    return np.asarray(ego), bool(success.any()), bool(collision.any())
+    init = (state, plan_state, jnp.bool_(False))
+    _, (ego, success, collision, _) = jax.lax.scan(body, init, jnp.arange(steps))
+    return ego, success, collision
 
 
 def test_same_key_same_action(plan):
@@ -99,16 +111,16 @@ def test_same_key_same_action(plan):
     assert not np.array_equal(a1, a3)
 
 
-def test_empty_arena_reaches_goal(plan):
+def test_empty_arena_reaches_goal(run_episode):
     state = hand_made_state([])
-    ego, success, collision = run_episode(plan, state, INERT)
+    ego, success, collision = run_episode(state, INERT)
     assert success and not collision
     assert ego[:, 0].max() > 18.0
 
 
-def test_static_obstacle_dead_ahead_is_passed(plan):
+def test_static_obstacle_dead_ahead_is_passed(run_episode):
     state = hand_made_state([[6.0, 0.0]])
-    ego, success, collision = run_episode(plan, state, INERT)
+    ego, success, collision = run_episode(state, INERT)
     assert not collision
     assert success
     # It went around: near x = 6 the ego was clear of the obstacle's disc.
