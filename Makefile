@@ -14,8 +14,8 @@ SEEDS ?=
 CKPT ?=
 OUT ?= runs/bench_gpu
 
-.PHONY: setup test lint format train eval reproduce table bench bench-env bench-plan bench-train \
-	bench-raytold bench-gpu bench-distributed clean
+.PHONY: setup test test-slow test-all lint format train eval reproduce table bench bench-env \
+	bench-plan bench-train bench-raytold bench-gpu bench-distributed clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,8 +25,21 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# `make test` leaves out the checks marked slow (full-size planners, long runs; see
+# docs/testing.md); `make test-slow` runs only those (pytest's exit code 5, "no tests collected",
+# counts as a pass there: nothing may be marked slow), `make test-all` everything.
+# Two pytest workers (pytest-xdist), one test file each at a time: XLA compiles a program on
+# one thread, so the second core halves the wall time, and a file's shared fixtures compile once.
+PYTEST := $(PY) -m pytest tests -n 2 --dist loadfile
+
 test: $(STAMP)
-	$(PY) -m pytest tests
+	$(PYTEST) -m "not slow"
+
+test-slow: $(STAMP)
+	$(PYTEST) -m slow || [ $$? -eq 5 ]
+
+test-all: $(STAMP)
+	$(PYTEST)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests experiments benchmarks

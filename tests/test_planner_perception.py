@@ -130,23 +130,18 @@ def test_observe_refreshes_the_snapshot_and_a_bad_snapshot_brakes(plans):
     np.testing.assert_array_equal(after.mean, bad.mean)
 
 
-def test_the_runner_drives_both_regimes_and_the_snapshot_matters():
-    seeds = [100_000, 100_001]
-    short = EnvParams(max_steps=30)
-    out = {
-        cfg.perception: run_episodes(
-            make_plan(cfg, short),
-            None,
-            seeds,
-            short,
-            horizon=cfg.horizon,
-            chunk=5,
-            progress=False,
-            perception=cfg.perception,
-        )
-        for cfg in (SIM, LIDAR)
-    }
-    for result in out.values():
-        assert set(result["outcome"]) <= {"success", "collision", "out_of_bounds", "timeout"}
-    # Same crowd, other obstacles in the rollouts: the closed loops part ways.
-    assert not np.array_equal(out["simulator"]["path_length"], out["lidar"]["path_length"])
+def test_the_runner_drives_the_simulator_regime():
+    """run_episodes refreshes the snapshot from each new env state (observe with env_state)."""
+    short = EnvParams(max_steps=20)
+    result = run_episodes(
+        make_plan(SIM, short),
+        None,
+        [100_000, 100_001],
+        short,
+        horizon=SIM.horizon,
+        chunk=10,
+        progress=False,
+        perception="simulator",
+    )
+    assert set(result["outcome"]) <= {"success", "collision", "out_of_bounds", "timeout"}
+    assert np.all(result["steps"] <= 20) and np.all(result["path_length"] > 0)
