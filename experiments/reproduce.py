@@ -29,7 +29,7 @@ ROWS = [
 
 
 def main() -> None:
-    pin_xla_cpu()
+    pin_xla_cpu(compilation_cache=True)
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--suites", nargs="+", default=["paper", "large"])
     parser.add_argument("--perceptions", nargs="+", default=list(PERCEPTIONS), choices=PERCEPTIONS)

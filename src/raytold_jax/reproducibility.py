@@ -44,13 +44,16 @@ def pinned_flags(existing: str) -> str:
     return " ".join(kept + list(PINNED_XLA_FLAGS))
 
 
-def pin_xla_cpu() -> str:
+def pin_xla_cpu(compilation_cache: bool = False) -> str:
     """Put the pinned flags into ``XLA_FLAGS`` (other flags kept) and return the result.
 
     ``RAYTOLD_XLA_PIN=0`` leaves XLA_FLAGS alone (with a warning: the results are then the
     machine's own). Raises ``RuntimeError`` when JAX's backend is already running without the
-    pin, since XLA reads its flags once per process.
+    pin, since XLA reads its flags once per process. ``compilation_cache`` also turns on the
+    persistent compilation cache (``enable_compilation_cache``), as the entry points do.
     """
+    if compilation_cache:
+        enable_compilation_cache()
     if os.environ.get(PIN_ENV, "1") == "0":
         warnings.warn(
             f"{PIN_ENV}=0: XLA:CPU is not pinned; results may differ on another CPU", stacklevel=2
@@ -68,6 +71,33 @@ def pin_xla_cpu() -> str:
         )
     os.environ["XLA_FLAGS"] = flags
     return flags
+
+
+# The persistent compilation cache of the entry points (relative to the working directory, as
+# ``make``'s run directories are); ``RAYTOLD_JAX_CACHE=0`` turns it off.
+COMPILATION_CACHE_DIR = "runs/jax_cache"
+CACHE_ENV = "RAYTOLD_JAX_CACHE"
+
+
+def enable_compilation_cache(directory: str | Path | None = None) -> str | None:
+    """Keep compiled XLA programs in ``directory`` (default ``runs/jax_cache``) across processes,
+    so that a second ``make eval`` starts without compiling its plan again; returns the directory
+    (None when ``RAYTOLD_JAX_CACHE=0``).
+
+    A cached program is the serialised executable of the same compilation (the cache key covers
+    the program, the XLA flags of ``pin_xla_cpu`` and the jax / jaxlib versions), so it computes
+    the same floats as a fresh compile (checked by ``make bench-roofline``). Programs that compile
+    in under a second are not stored.
+    """
+    if os.environ.get(CACHE_ENV, "1") == "0":
+        return None
+    import jax
+
+    path = str(Path(directory or COMPILATION_CACHE_DIR).resolve())
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
 
 
 def cpu_model() -> str:

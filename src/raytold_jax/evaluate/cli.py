@@ -179,7 +179,7 @@ def results_folder(
 
 
 def main(argv: list[str] | None = None) -> None:
-    pin_xla_cpu()
+    pin_xla_cpu(compilation_cache=True)
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument(
         "--method",

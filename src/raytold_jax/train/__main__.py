@@ -12,7 +12,7 @@ from raytold_jax.train.loop import TrainingDivergedError, train
 
 
 def main(argv: list[str] | None = None) -> int:
-    pin_xla_cpu()
+    pin_xla_cpu(compilation_cache=True)
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
     parser.add_argument("--run-dir", default=None, help="default: runs/<preset>")
