@@ -14,7 +14,7 @@ SEEDS ?=
 CKPT ?=
 
 .PHONY: setup test lint format train eval reproduce table bench bench-env bench-plan bench-train \
-	bench-raytold clean
+	bench-raytold bench-roofline clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -45,7 +45,7 @@ eval: $(STAMP)
 reproduce table: $(STAMP)
 	$(PY) experiments/reproduce.py
 
-bench: bench-env bench-plan bench-train bench-raytold
+bench: bench-env bench-plan bench-train bench-raytold bench-roofline
 
 bench-env: $(STAMP)
 	$(PY) benchmarks/bench_env.py
@@ -58,6 +58,9 @@ bench-train: $(STAMP)
 
 bench-raytold: $(STAMP)
 	$(PY) benchmarks/bench_raytold.py
+
+bench-roofline: $(STAMP)
+	$(PY) benchmarks/bench_roofline.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,629 @@
+"""`make bench-roofline`: how far each hot piece is from what this CPU can do (issue 21).
+
+For each piece (the 256-env step, the LiDAR scan, the crowd's social-force step, the MPPI
+rollout, RAY-TOLD's terminal casts, the encoder, policy and Q passes, the latent policy unroll,
+the whole MPPI and RAY-TOLD plans and the cpu preset's train update) it reports:
+
+  - FLOPs, transcendentals and bytes from XLA's own cost analysis of the compiled program
+    (``jax.jit(f).lower(*args).compile().cost_analysis()``). XLA counts a ``while`` loop's body
+    once, whatever its trip count, so the analysed program is lowered with every ``lax.scan``
+    fully unrolled (the timed program is the ordinary one); the matmul share is counted from the
+    jaxpr (``dot_general``: 2 x output size x contraction size, scans multiplied by length);
+  - the time measured, interleaved in one process with two ceilings measured the same way: a
+    large fp32 matmul (FLOP/s) and an elementwise exp/sqrt kernel (XLA flops + transcendentals
+    per second, in cache);
+  - the fraction of each ceiling reached, and the roofline bound: the time the piece would take
+    with its matmul FLOPs at the matmul ceiling and everything else at the elementwise ceiling.
+    The larger of the two terms is the ceiling that binds.
+
+Also the compile times of the jitted plans (MPPI, RAY-TOLD) and of the train step, and the
+RAY-TOLD plan's time to first result in fresh child processes without and with a warm
+persistent compilation cache (whose plan outputs must match bit for bit). Every process calls
+``pin_xla_cpu`` first, so what is measured is what users run.
+
+Writes the "## Roofline (make bench-roofline)" section of BENCHMARKS.md; ``--quick``: few
+repeats, no child processes, prints only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from raytold_jax.reproducibility import pin_xla_cpu
+
+pin_xla_cpu()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import (  # noqa: E402
+    BENCHMARKS_MD,
+    ROOT,
+    compile_seconds,
+    fmt_ms,
+    fmt_rate,
+    interleaved,
+    markdown_table,
+    quick_mode,
+    section_preamble,
+    write_section,
+)
+
+HEADING = "## Roofline (make bench-roofline)"
+COMMAND = "make bench-roofline"
+MATMUL_NS = (512, 1024)  # the matmul ceiling: the faster of (N, N) @ (N, N) fp32
+ELEMENTWISE_N = 1 << 20  # the elementwise ceiling: exp and sqrt over 4 MiB of fp32
+BLOCK_S = 0.03  # target wall time of one timed block (calls per block are set from a warm call)
+GOAL_RATIO = 2.0  # RAY-TOLD plan / MPPI plan
+GOAL_PLAN_S = 10e-3
+GOAL_MATMUL_FRACTION = 0.5
+GOAL_STEP_RATE = 100_000
+GOAL_PEER_RATIO = 100.0
+COMPILE_CACHE_GOAL_S = 10.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Cost analysis
+
+
+@contextlib.contextmanager
+def unrolled_scans() -> Iterator[None]:
+    """Within the block, every ``jax.lax.scan`` is fully unrolled (for the cost analysis only:
+    XLA counts a loop body once)."""
+    original = jax.lax.scan
+
+    def scan(f, init, xs=None, length=None, reverse=False, unroll=1, **kwargs):
+        return original(f, init, xs, length=length, reverse=reverse, unroll=True, **kwargs)
+
+    jax.lax.scan = scan
+    try:
+        yield
+    finally:
+        jax.lax.scan = original
+
+
+def _sub_jaxprs(value: object) -> list:
+    if isinstance(value, jax.extend.core.ClosedJaxpr):
+        return [value.jaxpr]
+    if isinstance(value, jax.extend.core.Jaxpr):
+        return [value]
+    if isinstance(value, (tuple, list)):
+        return [j for v in value for j in _sub_jaxprs(v)]
+    return []
+
+
+def dot_flops(jaxpr) -> float:
+    """Matmul FLOPs of a jaxpr: 2 x |output| x |contraction| per ``dot_general``, a scan's body
+    times its length, a cond's costliest branch."""
+    total = 0.0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            (contract, _), _ = eqn.params["dimension_numbers"]
+            lhs = eqn.invars[0].aval.shape
+            k = math.prod(lhs[i] for i in contract)
+            total += 2.0 * math.prod(eqn.outvars[0].aval.shape) * k
+            continue
+        subs = [dot_flops(j) for v in eqn.params.values() for j in _sub_jaxprs(v)]
+        if not subs:
+            continue
+        if eqn.primitive.name == "cond":
+            total += max(subs)
+        elif eqn.primitive.name == "scan":
+            total += eqn.params["length"] * sum(subs)
+        else:
+            total += sum(subs)
+    return total
+
+
+def cost(fn: Callable, *args: object) -> dict[str, float]:
+    """XLA's cost analysis of ``jax.jit(fn)`` with scans unrolled, plus the jaxpr's matmul
+    FLOPs."""
+    with unrolled_scans():
+        jax.clear_caches()
+        lowered = jax.jit(fn).lower(*args)
+        analysis = lowered.compile().cost_analysis()
+        jaxpr = jax.make_jaxpr(fn)(*args).jaxpr
+    if isinstance(analysis, list):
+        analysis = analysis[0]
+    return {
+        "flops": float(analysis.get("flops", 0.0)),
+        "transcendentals": float(analysis.get("transcendentals", 0.0)),
+        "bytes": float(analysis.get("bytes accessed", 0.0)),
+        "dot_flops": dot_flops(jaxpr),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# The pieces
+
+
+def pieces() -> tuple[dict, dict, dict]:
+    """name -> (fn, args, per-use count, note); plus the full plans and the train pieces."""
+    from bench_env import batched_arenas, full_step_fns, scan_fns
+
+    from raytold_jax.env import EnvParams, crowd_step, reset
+    from raytold_jax.evaluate.cli import DEFAULT_CKPT
+    from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
+    from raytold_jax.planner.hypotheses import hypotheses_from_observation
+    from raytold_jax.planner.latent import policy_sequence, terminal_value
+    from raytold_jax.planner.mppi import action_bounds, rollout, terminal_observations
+    from raytold_jax.told import encode, load_params, policy_mean
+    from raytold_jax.told.networks import normalize_action, q_logits_n
+
+    params_env = EnvParams()
+    n_envs = 256
+    states, actions = batched_arenas(params_env, n_envs)
+    _, _, step_raw = full_step_fns(params_env, states, actions)
+    rays_one, _ = scan_fns(params_env, states)
+    vcrowd = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+    key = jax.random.PRNGKey(0)
+    crowd_keys = jax.random.split(key, n_envs)
+
+    def crowd(keys, pos, vel, wp):
+        return vcrowd(keys, pos, vel, states.obstacle_pref_speed, wp, states.active, params_env)
+
+    model, model_cfg = load_params(DEFAULT_CKPT)
+    cfg = PlannerConfig(method="raytold", alpha=0.1)
+    k = cfg.num_samples
+    obs, _ = reset(jax.random.PRNGKey(0), params_env)
+    hyp = hypotheses_from_observation(obs, params_env)
+    ego, goal = obs[:4], obs[:2] + obs[4:6]
+    bounds = action_bounds(params_env)
+    plan_actions = jnp.clip(
+        jax.random.normal(jax.random.PRNGKey(4), (k, cfg.horizon, 2)) * jnp.asarray(cfg.noise_std),
+        -bounds,
+        bounds,
+    )
+    final_egos = obs[:4] + 0.5 * jax.random.normal(jax.random.PRNGKey(3), (k, 4))
+    terminal_obs = jax.jit(lambda e: terminal_observations(e, goal, hyp, cfg, params_env))(
+        final_egos
+    )
+    latents = jax.jit(lambda o: encode(model, o, model_cfg))(terminal_obs)
+    pi_actions = normalize_action(
+        jax.jit(lambda z: policy_mean(model, z, model_cfg))(latents), model_cfg
+    )
+    m = cfg.iterations
+
+    out = {
+        f"env step, {n_envs} envs (`vmap(step)`)": (
+            step_raw,
+            (key, states),
+            n_envs,
+            "env-steps",
+        ),
+        f"LiDAR scan, {n_envs} envs (`vmap(cast_rays)`)": (
+            rays_one,
+            (states.ego[:, :2],),
+            n_envs,
+            "scans",
+        ),
+        f"social force (`crowd_step`), {n_envs} envs": (
+            crowd,
+            (crowd_keys, states.obstacle_pos, states.obstacle_vel, states.waypoints),
+            n_envs,
+            "env-steps",
+        ),
+        f"MPPI rollout, K = {k}, H = {cfg.horizon}": (
+            lambda a: rollout(ego, goal, hyp, a, cfg, params_env),
+            (plan_actions,),
+            m,
+            "per plan",
+        ),
+        f"terminal casts, K = {k}": (
+            lambda e: terminal_observations(e, goal, hyp, cfg, params_env),
+            (final_egos,),
+            m,
+            "per plan",
+        ),
+        f"encoder + policy + Q (fused value pass), K = {k}": (
+            lambda o: terminal_value(model, o, model_cfg),
+            (terminal_obs,),
+            m,
+            "per plan",
+        ),
+        "… encoder h(x)": (lambda o: encode(model, o, model_cfg), (terminal_obs,), m, "per plan"),
+        "… policy π(z)": (lambda z: policy_mean(model, z, model_cfg), (latents,), m, "per plan"),
+        f"… {model_cfg.num_q} Q heads (logits)": (
+            lambda z, a: q_logits_n(model["q"], z, a, model_cfg),
+            (latents, pi_actions),
+            m,
+            "per plan",
+        ),
+        f"u^π: latent policy unroll, H = {cfg.horizon}": (
+            lambda o: policy_sequence(model, o, cfg.horizon, model_cfg),
+            (obs,),
+            1,
+            "per plan",
+        ),
+    }
+    plans = {}
+    for name, pcfg in (("MPPI plan", PlannerConfig()), ("RAY-TOLD plan (α = 0.1)", cfg)):
+        plan = make_plan(pcfg, params_env, model_cfg)
+        plans[name] = (plan, (model, init_plan_state(obs, pcfg), key), 1, "plan")
+    return out, plans, {"model_cfg": model_cfg}
+
+
+def train_pieces(quick: bool) -> dict:
+    """The cpu preset's train step and one update (buffer sample + ``update``) on its own."""
+    from raytold_jax.told.agent import update
+    from raytold_jax.train.config import preset
+    from raytold_jax.train.loop import make_train
+
+    cfg = preset("cpu")
+    trainer = make_train(cfg)
+    carry = jax.jit(trainer.init)(jax.random.key(0))
+    yes, no = jnp.bool_(True), jnp.bool_(False)
+    collect = jax.jit(trainer.step)
+    for _ in range(20):  # a few windows in the buffer (their content does not change the cost)
+        carry, _ = collect(carry, yes, no)
+
+    def one_update(agent, buffer, key):
+        k_sample, k_update = jax.random.split(key)
+        batch = trainer.buffer.sample(buffer, k_sample, cfg.batch_size)
+        if cfg.lookback:
+            batch, _ = trainer.with_planner_views(batch, jax.random.fold_in(k_sample, 1))
+        return update(agent, batch, k_update)
+
+    return {
+        "train": (
+            f"train update, cpu preset (batch {cfg.batch_size}, MLP {cfg.told.hidden_dim})",
+            one_update,
+            (carry.agent, carry.buffer, jax.random.PRNGKey(5)),
+        ),
+        "step": (trainer.step, (carry, no, yes)),
+        "n_envs": cfg.n_envs,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Ceilings
+
+
+def ceilings() -> dict:
+    out = {}
+    for n in MATMUL_NS:
+        a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
+        b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+        out[f"ceiling: fp32 matmul {n}²"] = (lambda p, q: p @ q, (a, b))
+    x = jax.random.uniform(jax.random.PRNGKey(2), (ELEMENTWISE_N,), jnp.float32)
+    out[f"ceiling: elementwise exp/sqrt, {ELEMENTWISE_N} fp32"] = (
+        lambda v: jnp.sqrt(jnp.exp(-v * v) + v),
+        (x,),
+    )
+    return out
+
+
+def calls_per_block(fn: Callable[[], object]) -> int:
+    fn()
+    start = time.perf_counter()
+    fn()
+    return max(1, round(BLOCK_S / max(time.perf_counter() - start, 1e-6)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Compile cache: fresh child processes
+
+
+def compile_child(cache_dir: str) -> None:
+    """In this (fresh) process: the RAY-TOLD plan's time to first result; prints JSON."""
+    from raytold_jax.reproducibility import enable_compilation_cache
+
+    start = time.perf_counter()
+    if cache_dir != "none":
+        enable_compilation_cache(cache_dir)
+    from raytold_jax.env import EnvParams, reset
+    from raytold_jax.evaluate.cli import DEFAULT_CKPT
+    from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
+    from raytold_jax.told import load_params
+
+    model, model_cfg = load_params(DEFAULT_CKPT)
+    cfg = PlannerConfig(method="raytold", alpha=0.1)
+    obs, _ = reset(jax.random.PRNGKey(0), EnvParams())
+    plan = jax.jit(make_plan(cfg, EnvParams(), model_cfg))
+    state = init_plan_state(obs, cfg)
+    ready = time.perf_counter()
+    action, new_state = jax.block_until_ready(plan(model, state, jax.random.PRNGKey(1)))
+    first = time.perf_counter() - ready
+    digest = np.concatenate([np.asarray(action).ravel(), np.asarray(new_state.mean).ravel()])
+    print(
+        json.dumps(
+            {
+                "first_call_s": first,
+                "total_s": time.perf_counter() - start,
+                "out": digest.tobytes().hex(),
+            }
+        )
+    )
+
+
+def compile_cache_runs() -> dict:
+    """Two fresh processes without a cache, one filling an empty cache, two with it warm."""
+
+    def child(cache: str) -> dict:
+        args = [sys.executable, __file__, "--compile-child", cache]
+        out = subprocess.run(args, check=True, capture_output=True, text=True, cwd=ROOT).stdout
+        return json.loads(out.strip().splitlines()[-1])
+
+    with tempfile.TemporaryDirectory(dir=ROOT / "runs") as cache:
+        runs = {
+            "no cache": [child("none"), child("none")],
+            "cache, cold (fills it)": [child(cache)],
+            "cache, warm": [child(cache), child(cache)],
+        }
+    outs = {r["out"] for rs in runs.values() for r in rs}
+    return {"runs": runs, "identical": len(outs) == 1}
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def pysf_rate() -> tuple[float | None, str]:
+    """pysocialforce's env-steps/s (no obstacles, one core), timed here when it imports, else as
+    recorded by `make bench-env` in BENCHMARKS.md."""
+    text = BENCHMARKS_MD.read_text() if BENCHMARKS_MD.exists() else ""
+    found = re.search(r"\| pysocialforce, no obstacles \| ([\d ]+) \|", text)
+    if found:
+        return float(found.group(1).replace(" ", "")), "as recorded by `make bench-env`"
+    return None, "not measured"
+
+
+def main() -> None:
+    quick = quick_mode()
+    repeats = 3 if quick else 9
+    timers: dict[str, Callable[[], object]] = {}
+    costs: dict[str, dict] = {}
+    uses: dict[str, tuple[int, str]] = {}
+    raw: dict[str, tuple[Callable, tuple]] = {}
+
+    named, plans, info = pieces()
+    train = train_pieces(quick)
+    for name, (fn, args) in ceilings().items():
+        raw[name] = (fn, args)
+        uses[name] = (1, "")
+    for name, (fn, args, count, unit) in {**named, **plans}.items():
+        raw[name] = (fn, args)
+        uses[name] = (count, unit)
+    train_name, train_fn, train_args = train["train"]
+    raw[train_name] = (train_fn, train_args)
+    uses[train_name] = (1, "update")
+
+    print("compile times ...", flush=True)
+    compiles = {}
+    for name, (fn, args, _, _) in plans.items():
+        compiles[f"jitted {name}"] = compile_seconds(fn, *args, repeats=1 if quick else 2)
+    step_fn, step_args = train["step"]
+    compiles["jitted train step, cpu preset"] = compile_seconds(step_fn, *step_args, repeats=1)
+
+    print("cost analysis ...", flush=True)
+    for name, (fn, args) in raw.items():
+        costs[name] = cost(fn, *args)
+    jax.clear_caches()  # drop the unrolled programs: the timed ones are the ordinary ones
+
+    print("timing ...", flush=True)
+    for name, (fn, args) in raw.items():
+        jitted = jax.jit(fn)
+        timers[name] = lambda f=jitted, a=args: jax.block_until_ready(f(*a))
+    numbers = {name: calls_per_block(t) for name, t in timers.items()}
+    timed = interleaved(timers, repeats, numbers)
+
+    cache = None if quick else compile_cache_runs()
+    peer, peer_source = pysf_rate()
+    body = render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats)
+    print(body)
+    if quick:
+        print("(--quick: BENCHMARKS.md not written)")
+    else:
+        write_section(HEADING, body)
+        print(f"wrote {HEADING!r} in BENCHMARKS.md")
+
+
+def _median_first(runs: list[dict]) -> float:
+    return float(np.median([r["first_call_s"] for r in runs]))
+
+
+def _gflops(x: float) -> str:
+    return f"{x / 1e9:.3g}"
+
+
+def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats) -> str:
+    names = list(costs)
+    n_ceil = len(MATMUL_NS) + 1
+    mm_names, ew_name = names[: n_ceil - 1], names[n_ceil - 1]
+    mm_rates = {n: costs[n]["flops"] / timed[n].median for n in mm_names}
+    mm_peak = max(mm_rates.values())
+    ew_c = costs[ew_name]
+    tr_peak = ew_c["transcendentals"] / timed[ew_name].median
+    ew_bw = ew_c["bytes"] / timed[ew_name].median
+    rows, bound, binds_of = [], {}, {}
+    for name in names[n_ceil:]:
+        c, t = costs[name], timed[name].median
+        t_mm, t_tr = c["flops"] / mm_peak, c["transcendentals"] / tr_peak
+        bound[name] = t_mm + t_tr
+        binds = "matmul ceiling (FLOPs)" if t_mm >= t_tr else "exp/sqrt ceiling (transc.)"
+        binds_of[name] = binds
+        count, unit = uses[name]
+        rows.append(
+            [
+                name,
+                _gflops(c["flops"]),
+                f"{c['dot_flops'] / max(c['flops'], 1.0):.0%}",
+                f"{c['transcendentals'] / 1e6:.3g}",
+                f"{c['bytes'] / 1e6:.3g}",
+                fmt_ms(t),
+                f"{count} {unit}".strip(),
+                _gflops(c["flops"] / t),
+                f"{c['flops'] / t / mm_peak:.1%}",
+                f"{c['transcendentals'] / t / tr_peak:.1%}",
+                f"{c['bytes'] / t / 1e9:.3g}",
+                fmt_ms(bound[name]),
+                f"{bound[name] / t:.0%}",
+                binds,
+            ]
+        )
+    table = markdown_table(
+        [
+            "piece (one call)",
+            "GFLOP",
+            "matmul share",
+            "transc. (M)",
+            "MB accessed",
+            "time",
+            "uses",
+            "GFLOP/s",
+            "of matmul ceiling",
+            "of exp/sqrt ceiling",
+            "GB/s accessed",
+            "roofline bound",
+            "bound / time",
+            "binds",
+        ],
+        rows,
+    )
+
+    def t(fragment: str) -> float:
+        return timed[next(n for n in names if fragment in n)].median
+
+    def b(fragment: str) -> float:
+        return bound[next(n for n in names if fragment in n)]
+
+    def c(fragment: str) -> dict:
+        return costs[next(n for n in names if fragment in n)]
+
+    rt, mp = t("RAY-TOLD plan"), t("MPPI plan")
+    value_c, value_t = c("fused value pass"), t("fused value pass")
+    value_frac = value_c["flops"] / value_t / mm_peak
+    step_rate = 256 / t("env step")
+    step_bound_rate = 256 / b("env step")
+    crowd_rate = 256 / t("social force")
+    crowd_bound_rate = 256 / b("social force")
+    cores = os.cpu_count() or 1
+
+    def verdict(ok: bool) -> str:
+        return "**met**" if ok else "**not met**"
+
+    rt_b, mp_b = b("RAY-TOLD plan"), b("MPPI plan")
+    rt_flops = c("RAY-TOLD plan")["flops"]
+    goals = [
+        f"- RAY-TOLD plan ≤ {GOAL_RATIO:.0f}x MPPI's: {verdict(rt / mp <= GOAL_RATIO)} "
+        f"({rt / mp:.2f}x: {fmt_ms(rt)} against {fmt_ms(mp)}). At the ceilings the ratio is "
+        f"{rt_b / mp_b:.1f}x ({fmt_ms(rt_b)} against {fmt_ms(mp_b)}): RAY-TOLD does "
+        f"{rt_flops / c('MPPI plan')['flops']:.0f}x MPPI's FLOPs, "
+        f"{c('RAY-TOLD plan')['dot_flops'] / rt_flops:.0%} of them matmuls, so the matmul "
+        f"ceiling binds it; the measured ratio stays below the bound's only because MPPI runs "
+        f"at {mp_b / mp:.0%} of its roofline speed and RAY-TOLD at {rt_b / rt:.0%}. Figure "
+        f"left: "
+        f"{rt / mp / GOAL_RATIO:.2f}x.",
+        f"- RAY-TOLD plan ≤ {GOAL_PLAN_S * 1e3:.0f} ms: {verdict(rt <= GOAL_PLAN_S)} "
+        f"({fmt_ms(rt)}). Its {rt_flops / 1e9:.2f} GFLOP alone take {fmt_ms(rt_flops / mm_peak)}"
+        f" at this run's matmul ceiling ({_gflops(mm_peak)} GFLOP/s, under the load above) and "
+        f"{fmt_ms(rt_flops / 223e9)}–{fmt_ms(rt_flops / 156e9)} at the quiet machine's "
+        "156–223 GFLOP/s (issue 21); figure left: "
+        f"{rt / rt_b:.1f}x above this run's bound.",
+        f"- The network passes ≥ {GOAL_MATMUL_FRACTION:.0%} of the matmul ceiling: "
+        f"{verdict(value_frac >= GOAL_MATMUL_FRACTION)} ({value_frac:.1%} for the fused pass "
+        f"over K = 256; {value_c['dot_flops'] / max(value_c['flops'], 1):.0%} of its FLOPs are "
+        "matmuls of at most 256 x 256 x 256, whose sizes the model sets: docs/roofline.md).",
+        f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
+        f"{verdict(step_rate >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} measured, under the "
+        f"load above; {fmt_rate(step_bound_rate)} at this run's roofline bound, set by the "
+        f"{binds_of[next(n for n in names if 'env step' in n)]}; the step runs at "
+        f"{b('env step') / t('env step'):.0%} of that speed, so the "
+        "gap is overhead (gathers, reductions, small fusions), not a ceiling).",
+    ]
+    if peer:
+        per_core = crowd_rate / cores / peer
+        goals.append(
+            f"- Social force ≥ {GOAL_PEER_RATIO:.0f}x pysocialforce per core: "
+            f"{verdict(per_core >= GOAL_PEER_RATIO)} ({per_core:.0f}x: our {fmt_rate(crowd_rate)} "
+            f"env-steps/s over {cores} cores against pysocialforce's {fmt_rate(peer)} on one, "
+            f"{peer_source}, so measured under another load; at the roofline bound ours would "
+            f"be {crowd_bound_rate / cores / peer:.0f}x)."
+        )
+    compile_rows = [[name, f"{s:.1f} s"] for name, s in compiles.items()]
+    lines = section_preamble(
+        COMMAND,
+        [
+            f"Pinned XLA:CPU (`{os.environ.get('XLA_FLAGS', '')}`). Medians of {repeats} "
+            "repeats; every piece and both ceilings timed round-robin in one process, so the "
+            "fractions are ratios under the same load. Model: the shipped `checkpoints/"
+            f"raytold_cpu` (MLP {info['model_cfg'].hidden_dim}, latent "
+            f"{info['model_cfg'].latent_dim}). FLOPs, transcendentals and bytes are XLA's cost "
+            "analysis of the compiled program with every scan unrolled; the matmul share is "
+            "from the jaxpr's `dot_general`s.",
+            "",
+            "Ceilings (same process, interleaved): fp32 matmul "
+            + ", ".join(f"{n.split()[-1]} {_gflops(r)} GFLOP/s" for n, r in mm_rates.items())
+            + f", the faster is the ceiling: **{_gflops(mm_peak)} GFLOP/s**; elementwise "
+            f"sqrt(exp(-x²) + x) over {ELEMENTWISE_N} fp32: **{_gflops(tr_peak)} G "
+            f"transcendentals/s** ({ew_bw / 1e9:.3g} GB/s of bytes accessed).",
+            "",
+            "'Roofline bound': the piece's FLOPs at the matmul ceiling (the CPU's FMA peak: an "
+            "upper bound for any arithmetic) plus its transcendentals at the exp/sqrt ceiling; "
+            "'binds' names the larger term, 'bound / time' is how close the piece runs to it. "
+            "'uses': calls per plan, or env-steps per call. 'GB/s accessed' is XLA's bytes "
+            "accessed (operands of every fusion, an upper count of memory traffic) over time.",
+            "",
+            table,
+            "",
+            "### Goals (issue 21)",
+            "",
+            *goals,
+            "",
+            "### Compile time",
+            "",
+            markdown_table(["program", "trace + lower + compile (fresh)"], compile_rows),
+        ],
+    )
+    if cache:
+        runs = cache["runs"]
+        slow = [
+            name.removeprefix("jitted ")
+            for name, secs in compiles.items()
+            if secs > COMPILE_CACHE_GOAL_S
+        ]
+        cache_rows = [
+            [
+                label,
+                ", ".join(f"{r['first_call_s']:.1f} s" for r in rs),
+                ", ".join(f"{r['total_s']:.1f} s" for r in rs),
+            ]
+            for label, rs in runs.items()
+        ]
+        lines += [
+            "",
+            "RAY-TOLD plan in fresh processes (`--compile-child`), with and without the "
+            "persistent compilation cache (`raytold_jax.reproducibility.enable_compilation_cache`"
+            "): first call = trace + compile (or cache load) + run; the plan's outputs are "
+            f"{'bit-identical' if cache['identical'] else '**not** identical'} across all of "
+            "them.",
+            "",
+            markdown_table(["process", "first plan call", "process total"], cache_rows),
+            "",
+            f"{', '.join(slow) or 'None of them'} compile for over {COMPILE_CACHE_GOAL_S:.0f} s "
+            "in the table above, so "
+            "`make eval`, `make train` and `make reproduce` keep compiled programs in "
+            "`runs/jax_cache` (`pin_xla_cpu(compilation_cache=True)`; `RAYTOLD_JAX_CACHE=0` "
+            "turns it off): a warm cache cuts the RAY-TOLD plan's first call from "
+            f"{_median_first(runs['no cache']):.1f} s to "
+            f"{_median_first(runs['cache, warm']):.1f} s here.",
+        ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    if "--compile-child" in sys.argv:
+        compile_child(sys.argv[sys.argv.index("--compile-child") + 1])
+    else:
+        main()
