@@ -15,7 +15,7 @@ CKPT ?=
 OUT ?= runs/bench_gpu
 
 .PHONY: setup test test-slow test-all lint format train eval reproduce table bench bench-env \
-	bench-plan bench-train bench-raytold bench-gpu bench-distributed clean
+	bench-plan bench-train bench-raytold bench-roofline bench-gpu bench-distributed clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -59,7 +59,7 @@ eval: $(STAMP)
 reproduce table: $(STAMP)
 	$(PY) experiments/reproduce.py
 
-bench: bench-env bench-plan bench-train bench-raytold
+bench: bench-env bench-plan bench-train bench-raytold bench-roofline
 
 bench-env: $(STAMP)
 	$(PY) benchmarks/bench_env.py
@@ -79,6 +79,9 @@ bench-distributed: $(STAMP)
 # On a GPU machine whose Python already has a CUDA jax and the dependencies: no venv, no network.
 bench-gpu:
 	PYTHONPATH=src $(PYTHON) benchmarks/bench_gpu.py --out $(OUT)
+
+bench-roofline: $(STAMP)
+	$(PY) benchmarks/bench_roofline.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import functools
 import math
-import time
 
 import jax
 import jax.numpy as jnp
@@ -306,19 +305,15 @@ def long_crowd(params, arenas):
         s.waypoints,
         {"outside": zero, "nonfinite": zero, "redrawn": zero},
     )
-    start = time.perf_counter()
     for i in range(N_STEPS // CHUNK):
         carry = chunk(carry, jax.random.PRNGKey(1000 + i))
-    jax.block_until_ready(carry)
-    return s, carry, time.perf_counter() - start
+    return s, jax.block_until_ready(carry)
 
 
 @pytest.mark.slow  # a 300 s soak of 256 full crowds: run time, not compile time
 def test_long_crowd_run_stays_inside_finite_and_moving(long_crowd, params):
-    s, (pos, vel, wp, stats), seconds = long_crowd
-    # ~12 s (compile included) on an idle 2-core CPU; the bound only catches gross regressions
-    # and leaves room for a machine shared with other jobs.
-    assert seconds < 90.0, f"256 x 3000 crowd steps took {seconds:.1f} s"
+    # Its speed is measured by `make bench-env`, never asserted here (wall clocks vary).
+    s, (pos, vel, wp, stats) = long_crowd
     assert int(stats["nonfinite"]) == 0
     assert int(stats["outside"]) == 0
     active = np.asarray(s.active)
