@@ -41,8 +41,11 @@ def test_presets_validate_and_name_bad_fields():
         preset("cpu", n_envs=0)
     with pytest.raises(ValueError, match="ckpt_every"):
         preset("smoke", ckpt_every=15)
+    gpu = preset("gpu")  # the paper's model, envs and batch sized for one large GPU
+    assert (gpu.told.lr, gpu.told.latent_dim) == (paper.told.lr, paper.told.latent_dim)
+    assert gpu.n_envs > paper.n_envs and gpu.batch_size > paper.batch_size
     with pytest.raises(ValueError, match="unknown preset"):
-        preset("gpu")
+        preset("tpu")
 
 
 def _perturbed(tree):
