@@ -48,7 +48,10 @@ def test_front_page_stays_short_and_keeps_its_headline_markers():
     assert len(text) <= 10_000
     start, end = text.index("<!-- headline-table -->"), text.index("<!-- /headline-table -->")
     assert start < end
-    assert "LiDAR-only" in text[start:end]
+    # It leads with the paper's perception regime and names the deployable one (SPEC §2).
+    headline = text[start:end]
+    assert "`simulator`" in headline and "`lidar`" in headline
+    assert headline.index("`simulator`") < headline.index("`lidar`")
 
 
 def test_links_in_readme_and_docs_resolve():
