@@ -10,6 +10,8 @@
     python experiments/train_variants.py planner-view     # -> runs/variant_planner-view
     python experiments/train_variants.py planner-view-value  # -> runs/variant_planner-view-value
     python experiments/train_variants.py planner-view-q      # -> runs/variant_planner-view-q
+    python experiments/train_variants.py sim-mixed-data-256  # -> runs/variant_sim-mixed-data-256
+    python experiments/train_variants.py mean-symexp         # -> runs/variant_mean-symexp
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. ``--seed N``
 trains the same variant from another training seed (-> runs/variant_<name>_seedN). Compare the
@@ -123,6 +125,24 @@ def planner_view_q() -> TrainConfig:
     )
 
 
+def sim_mixed_data_256() -> TrainConfig:
+    """``mixed-data-256`` in the simulator regime: the hybrid planner that drives 4 of the 16
+    envs sees the simulator's obstacles, as the evaluation planner of that regime does, so the
+    value learns the states that planner reaches (~90% of its episodes succeed)."""
+    base = mixed_data_256()
+    return dataclasses.replace(base, planner=base.planner.replace(perception="simulator"))
+
+
+def mean_symexp() -> TrainConfig:
+    """The shipped recipe with values decoded as the distribution's mean in reward units,
+    sum_i p_i symexp(b_i) (``value_decoding="mean_of_symexp"``), in the TD targets, the policy
+    loss and Phi: TD-MPC2's symexp(sum_i p_i b_i) shrinks a two-peaked return toward 0."""
+    base = preset("cpu")
+    return dataclasses.replace(
+        base, told=dataclasses.replace(base.told, value_decoding="mean_of_symexp")
+    )
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -134,6 +154,8 @@ VARIANTS = {
     "planner-view": planner_view,
     "planner-view-value": planner_view_value,
     "planner-view-q": planner_view_q,
+    "sim-mixed-data-256": sim_mixed_data_256,
+    "mean-symexp": mean_symexp,
 }
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,6 +11,7 @@ import pytest
 
 from raytold_jax.told import TOLDConfig
 from raytold_jax.told.math import (
+    bin_centres,
     logits_to_value,
     simnorm,
     soft_cross_entropy,
@@ -81,3 +84,27 @@ def test_simnorm_groups_sum_to_one(group):
     sums = y.reshape(3, 7, 64 // group, group).sum(-1)
     np.testing.assert_allclose(sums, 1.0, atol=1e-5)
     assert bool(jnp.all(y >= 0.0))
+
+
+def test_mean_of_symexp_decodes_a_two_peaked_distribution_to_its_mean():
+    """Half the mass on a crash bin, half on a goal bin: "mean_of_symexp" gives the mean
+    return in reward units, TD-MPC2's "symexp_of_mean" the symexp of the mean bin, which is
+    nearer 0; on one bin (or on a two-hot code's neighbours, nearly) the two agree."""
+    mean_cfg = dataclasses.replace(CFG, value_decoding="mean_of_symexp")
+    centres = np.asarray(bin_centres(CFG))
+    crash, goal = (
+        int(np.argmin(np.abs(centres - symlog(-100.0)))),
+        int(np.argmin(np.abs(centres - symlog(300.0)))),
+    )
+    probs = np.zeros(CFG.num_bins, np.float32)
+    probs[[crash, goal]] = 0.5
+    expected = 0.5 * (symexp(centres[crash]) + symexp(centres[goal]))
+    np.testing.assert_allclose(two_hot_decode(jnp.asarray(probs), mean_cfg), expected, rtol=1e-5)
+    shrunk = float(two_hot_decode(jnp.asarray(probs), CFG))
+    assert abs(shrunk) < 0.2 * abs(float(expected))
+    one_bin = jnp.zeros(CFG.num_bins).at[goal].set(1.0)
+    np.testing.assert_allclose(
+        two_hot_decode(one_bin, mean_cfg), two_hot_decode(one_bin, CFG), rtol=1e-5
+    )
+    with pytest.raises(ValueError, match="value_decoding"):
+        dataclasses.replace(CFG, value_decoding="median")

@@ -42,7 +42,8 @@ def spawn_obstacles(key: jax.Array, params: EnvParams) -> jax.Array:
         return (placed, count + 1), None
 
     keys = jax.random.split(key, n)
-    init = (jnp.full((n, 2), jnp.inf), jnp.int32(0))
+    # float32, not a weak type: the state it becomes must keep one type across jitted calls.
+    init = (jnp.full((n, 2), jnp.inf, jnp.float32), jnp.int32(0))
     (placed, _), _ = jax.lax.scan(place, init, (keys, jnp.arange(n)))
     return placed
 

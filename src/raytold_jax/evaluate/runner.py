@@ -6,6 +6,7 @@ obstacles ignore the ego, so every method meets the same crowd.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -51,6 +52,9 @@ def start_scenarios(
     return keys, env_state, init_plan_state(obs, cfg, snapshot_from)
 
 
+# Kept per (plan, env_params, chunk, record) so that runs with the same planner reuse its
+# compiled chunks (one per batch size) instead of compiling them again.
+@functools.lru_cache(maxsize=32)
 def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record: bool) -> Callable:
     """A jitted function advancing every unfinished scenario by ``chunk`` steps."""
 
@@ -129,7 +133,7 @@ def run_episodes(
         jnp.zeros((n, len(OUTCOMES)), bool),
         {
             "steps": jnp.zeros(n, jnp.int32),
-            "min_clearance": jnp.full(n, jnp.inf),
+            "min_clearance": jnp.full(n, jnp.inf, jnp.float32),
             "sum_clearance": jnp.zeros(n),
             "path_length": jnp.zeros(n),
         },

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 ACTIVATIONS = ("mish", "silu")
 TD_BOOTSTRAPS = ("policy", "behaviour")
+VALUE_DECODINGS = ("symexp_of_mean", "mean_of_symexp")
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,11 @@ class TOLDConfig:
     # buffer holds it, pi(z') where it does not (SARSA: Q is the value of whatever collected
     # the data, e.g. the hybrid planner).
     td_bootstrap: str = "policy"
+    # How a reward or Q head's bin probabilities p become a value: "symexp_of_mean",
+    # symexp(sum_i p_i b_i) (TD-MPC2's two_hot_inv); "mean_of_symexp", sum_i p_i symexp(b_i), the
+    # distribution's mean in reward units. The first shrinks a two-peaked return (crash or goal)
+    # toward 0, and TD targets built on it compound the shrinkage.
+    value_decoding: str = "symexp_of_mean"
     # Planner views in the value loss (``TrainConfig.planner_view_value_only``): True, the view
     # term trains the encoder as well as the Q heads; False, only the Q heads (the views' latents
     # are taken without gradient), so the encoder gets no gradient from the view term itself.
@@ -110,6 +116,11 @@ class TOLDConfig:
         if self.td_bootstrap not in TD_BOOTSTRAPS:
             raise ValueError(
                 f"TOLDConfig.td_bootstrap must be one of {TD_BOOTSTRAPS}, got {self.td_bootstrap!r}"
+            )
+        if self.value_decoding not in VALUE_DECODINGS:
+            raise ValueError(
+                f"TOLDConfig.value_decoding must be one of {VALUE_DECODINGS}, got "
+                f"{self.value_decoding!r}"
             )
         if not isinstance(self.view_loss_trains_encoder, bool):
             raise ValueError(

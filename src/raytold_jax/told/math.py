@@ -42,7 +42,10 @@ def two_hot(x: jax.Array, cfg: TOLDConfig) -> jax.Array:
 
 
 def two_hot_decode(probs: jax.Array, cfg: TOLDConfig) -> jax.Array:
-    """(..., num_bins) probabilities -> (...) values: symexp of the expected bin centre."""
+    """(..., num_bins) probabilities -> (...) values in reward units: symexp of the expected bin
+    centre, or with ``cfg.value_decoding == "mean_of_symexp"`` the expected symexp(bin centre)."""
+    if cfg.value_decoding == "mean_of_symexp":
+        return jnp.sum(probs * symexp(bin_centres(cfg)), axis=-1)
     return symexp(jnp.sum(probs * bin_centres(cfg), axis=-1))
 
 
