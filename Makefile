@@ -32,8 +32,11 @@ setup: $(STAMP)
 # one thread, so the second core halves the wall time, and a file's shared fixtures compile once.
 PYTEST := $(PY) -m pytest tests -n 2 --dist loadfile
 
+# The unit tests compile with XLA's optimisations off (--xla-fast-compile, tests/conftest.py):
+# compiling is most of their time. The fixture check runs optimised in a subprocess, and the
+# slow tests, which run long programs, optimised.
 test: $(STAMP)
-	$(PYTEST) -m "not slow"
+	$(PYTEST) -m "not slow" --xla-fast-compile
 
 test-slow: $(STAMP)
 	$(PYTEST) -m slow || [ $$? -eq 5 ]

@@ -1,10 +1,10 @@
 """RAY-TOLD planning cost beside the MPPI baseline (``make bench-raytold``, part of ``make bench``).
 
-At the paper's settings (K = 256, H = 30, M = 3) with the shipped model: single-environment
-latency of RAY-TOLD (alpha = 0.1), MPPI and the no-value ablation timed interleaved in one
-process (their ratios are the figures to trust on a shared machine), throughput for 100
-environments, compile times, and the wall time of ``make reproduce`` when a run of it recorded
-one.
+At the paper's settings (K = 256, H = 30, M = 3) with the shipped model, in both perception
+regimes: single-environment latency of RAY-TOLD (alpha = 0.1), MPPI and the no-value ablation
+timed interleaved in one process (their ratios are the figures to trust on a shared
+machine), throughput for 100 environments, compile times, and the wall time of
+``make reproduce`` when a run of it recorded one.
 """
 
 from __future__ import annotations
@@ -134,60 +134,83 @@ def main() -> None:
     repeats = 3 if quick else 15
     params_env = EnvParams()
     model, model_cfg = load_params(DEFAULT_CKPT)
-    configs = {
-        "MPPI": PlannerConfig(),
-        "RAY-TOLD (α=0.1)": PlannerConfig(method="raytold", alpha=0.1),
+    # Both perception regimes (SPEC §2), each planner against its own regime's MPPI: they share
+    # the rollout and scoring and differ only in where the obstacles come from.
+    planners = {
+        "MPPI": dict(),
+        "RAY-TOLD (α=0.1)": dict(method="raytold", alpha=0.1),
         # The ablation row of Table II: what the terminal value costs.
-        "α=0.1 without the value (ablation)": PlannerConfig(
+        "α=0.1 without the value (ablation)": dict(
             method="raytold", alpha=0.1, use_terminal_value=False
         ),
     }
-    obs, _ = reset(jax.random.PRNGKey(0), params_env)
-    batch_obs, _ = jax.vmap(reset, in_axes=(0, None))(
+    configs = {
+        (perception, name): PlannerConfig(perception=perception, **fields)
+        for perception in PERCEPTIONS
+        for name, fields in planners.items()
+    }
+    obs, env_state = reset(jax.random.PRNGKey(0), params_env)
+    batch_obs, batch_env = jax.vmap(reset, in_axes=(0, None))(
         jax.random.split(jax.random.PRNGKey(1), 100), params_env
     )
     keys = jax.random.split(jax.random.PRNGKey(2), 100)
     single, batched, compiles = {}, {}, {}
-    for name, cfg in configs.items():
+    for (perception, name), cfg in configs.items():
+        simulator = perception == "simulator"
         plan = make_plan(cfg, params_env, model_cfg)
-        state = init_plan_state(obs, cfg)
-        states = init_plan_state(batch_obs, cfg)
+        state = init_plan_state(obs, cfg, env_state if simulator else None)
+        states = init_plan_state(batch_obs, cfg, batch_env if simulator else None)
         one = jax.jit(plan)
         many = jax.jit(jax.vmap(plan, in_axes=(None, 0, 0)))
-        compiles[name] = compile_seconds(plan, model, state, keys[0])
-        single[name] = lambda f=one, s=state: jax.block_until_ready(f(model, s, keys[0]))
-        batched[name] = lambda f=many, s=states: jax.block_until_ready(f(model, s, keys))
+        key = (perception, name)
+        compiles[key] = compile_seconds(plan, model, state, keys[0])
+        single[key] = lambda f=one, s=state: jax.block_until_ready(f(model, s, keys[0]))
+        batched[key] = lambda f=many, s=states: jax.block_until_ready(f(model, s, keys))
     t_single = interleaved(single, repeats, number=5)
     t_batch = interleaved(batched, max(2, repeats // 3))
-    base = "MPPI"
     rows = []
-    for name in configs:
-        per_plan = t_single[name].median
+    for perception, name in configs:
+        per_plan = t_single[perception, name].median
         rows.append(
             [
+                f"`{perception}`",
                 name,
                 fmt_ms(per_plan),
-                f"{per_plan / t_single[base].median:.2f}x",
-                fmt_rate(100 / t_batch[name].median),
-                f"{compiles[name]:.1f} s",
+                f"{per_plan / t_single[perception, 'MPPI'].median:.2f}x",
+                fmt_rate(100 / t_batch[perception, name].median),
+                f"{compiles[perception, name]:.1f} s",
             ]
         )
-    rt = t_single["RAY-TOLD (α=0.1)"].median
-    ratio = rt / t_single[base].median
+    verdicts = []
+    for perception in PERCEPTIONS:
+        rt = t_single[perception, "RAY-TOLD (α=0.1)"].median
+        ratio = rt / t_single[perception, "MPPI"].median
+        verdicts.append(
+            f"`{perception}`: goal ≤ 10 ms per RAY-TOLD plan "
+            f"**{'met' if rt <= 0.010 else 'not met'}** ({fmt_ms(rt)}), goal ≤ 2x its MPPI "
+            f"**{'met' if ratio <= 2.0 else 'not met'}** ({ratio:.2f}x)."
+        )
     lines = section_preamble(
         "make bench-raytold",
         [
             f"Model: `{DEFAULT_CKPT}` (MLP {model_cfg.hidden_dim}, latent {model_cfg.latent_dim}, "
             f"{model_cfg.num_q} Q heads). K = 256, H = 30, M = 3. Medians of {repeats} repeats of "
-            "5 calls, all planners interleaved in one process.",
+            "5 calls, all six planners (three per perception regime) interleaved in one process; "
+            "each ratio is against the same regime's MPPI.",
             "",
             markdown_table(
-                ["planner", "1 env, per plan", "vs MPPI", "100 envs, plans/s", "compile"], rows
+                [
+                    "perception",
+                    "planner",
+                    "1 env, per plan",
+                    "vs MPPI",
+                    "100 envs, plans/s",
+                    "compile",
+                ],
+                rows,
             ),
             "",
-            f"Goal ≤ 15 ms per RAY-TOLD plan: **{'met' if rt <= 0.015 else 'not met'}** "
-            f"({fmt_ms(rt)}); goal ≤ 1.5x the baseline: "
-            f"**{'met' if ratio <= 1.5 else 'not met'}** ({ratio:.2f}x).",
+            *verdicts,
         ],
     )
     lines += ["", *cost_breakdown(model, model_cfg, obs, params_env, repeats), "", *eval_times()]

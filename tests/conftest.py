@@ -23,6 +23,21 @@ from raytold_jax.reproducibility import pin_xla_cpu
 pin_xla_cpu()
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--xla-fast-compile",
+        action="store_true",
+        help="compile with XLA's optimisations off (jax_disable_most_optimizations): about 40%% "
+        "less compile time for unit tests; the fixture check still runs optimised, in a "
+        "subprocess (docs/testing.md)",
+    )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if config.getoption("--xla-fast-compile"):
+        jax.config.update("jax_disable_most_optimizations", True)
+
+
 @pytest.fixture(scope="session")
 def params() -> EnvParams:
     """The paper's setting (SPEC §1)."""

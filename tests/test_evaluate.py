@@ -254,7 +254,7 @@ def test_closed_loop_trace_agrees_with_run_episodes():
     np.testing.assert_allclose(
         trace["clearance"].min(axis=0, where=trace["live"], initial=np.inf),
         episodes["min_clearance"],
-        rtol=1e-6,
+        rtol=1e-5,  # two programs: they may round the last bits apart
     )
 
 

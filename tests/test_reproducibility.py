@@ -1,8 +1,12 @@
 """Results that reproduce on any x86-64 CPU (SPEC §5): the XLA:CPU pin, result records, and a
 short closed loop compared bit for bit with a committed fixture.
 
-The fixture was made under the pinned flags (``tests/conftest.py`` pins them for the whole
-suite); regenerate it, only after a change that is meant to move floats, with
+The fixture was made under the pinned flags, with XLA's optimisations on, as every entry point
+that makes results compiles. The check runs in a fresh process under exactly those settings
+(``python tests/test_reproducibility.py --check``), whatever the suite's own (``make test``
+compiles with optimisations off, see ``tests/conftest.py``), and is marked slow: ``make
+test-slow`` runs it. Regenerate the fixture, only after
+a change that is meant to move floats, with
 
     python tests/test_reproducibility.py --write
 """
@@ -10,6 +14,7 @@ suite); regenerate it, only after a change that is meant to move floats, with
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -96,15 +101,45 @@ def test_records_pair_only_rows_made_the_same_way():
     assert lines["b †"].count("†") == 5 and "†: not paired" in table
 
 
-@pytest.mark.skipif(not CKPT.exists(), reason="needs the shipped checkpoint")
-def test_a_short_closed_loop_is_bit_identical_to_the_committed_fixture():
+def compare_with_fixture() -> list[str]:
+    """What differs between a fresh ``pinned_traces()`` and the fixture (empty: bit-identical)."""
     expected = np.load(FIXTURE)
     got = pinned_traces()
-    assert set(got) == set(expected.files)
+    if set(got) != set(expected.files):
+        return [f"arrays {sorted(got)} against the fixture's {sorted(expected.files)}"]
+    problems = []
     for name, value in got.items():
-        np.testing.assert_array_equal(value, expected[name], err_msg=name, strict=True)
+        want = expected[name]
+        if value.dtype != want.dtype or value.shape != want.shape:
+            problems.append(f"{name}: {value.dtype}{value.shape} against {want.dtype}{want.shape}")
+        elif not np.array_equal(value, want):
+            diff = np.abs(value.astype(np.float64) - want)
+            problems.append(
+                f"{name}: {int(np.sum(diff > 0))} values differ, by up to {diff.max():.3g}"
+            )
     # The regimes differ (else the check would not cover the simulator's obstacles).
-    assert not np.array_equal(got["simulator_mean"], got["lidar_mean"])
+    if np.array_equal(got["simulator_mean"], got["lidar_mean"]):
+        problems.append("the simulator and lidar regimes planned alike")
+    return problems
+
+
+# Slow: the one check that must compile with XLA's optimisations on, as results are made, so it
+# runs with the long tests (``make test-slow``), which compile that way too.
+@pytest.mark.slow
+@pytest.mark.skipif(not CKPT.exists(), reason="needs the shipped checkpoint")
+def test_a_short_closed_loop_is_bit_identical_to_the_committed_fixture():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # as a fresh shell has it
+    done = subprocess.run(
+        [sys.executable, __file__, "--check"], capture_output=True, text=True, env=env
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--check"]:
+    pin_xla_cpu()
+    found = compare_with_fixture()
+    print("\n".join(found) if found else f"bit-identical to {FIXTURE}")
+    sys.exit(1 if found else 0)
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
