@@ -127,6 +127,10 @@ def main() -> None:
         "spearman_r": float(np.corrcoef(average_ranks(realised), average_ranks(predicted))[0, 1]),
         "fit_slope": float(slope),
         "fit_intercept": float(intercept),
+        # The other regression, the return G on Phi. slope(Phi | G) * slope(G | Phi) = r^2, so
+        # the first alone overstates the compression (regression dilution); the ratio of the
+        # spreads, predicted_std / realised_std, is the compression free of it.
+        "reverse_fit_slope": float(np.polyfit(predicted, realised, 1)[0]),
         "realised_mean": float(realised.mean()),
         "realised_std": float(realised.std()),
         "predicted_mean": float(predicted.mean()),
