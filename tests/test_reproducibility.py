@@ -26,6 +26,7 @@ from raytold_jax.evaluate.table import comparable, render_table
 from raytold_jax.planner import PlannerConfig, make_plan
 from raytold_jax.reproducibility import (
     PINNED_XLA_FLAGS,
+    git_commit,
     match_key,
     pin_xla_cpu,
     pinned_flags,
@@ -70,6 +71,26 @@ def test_pinned_flags_keep_other_flags_and_replace_their_own():
 def test_the_suite_runs_pinned_and_pinning_again_is_harmless():
     assert set(PINNED_XLA_FLAGS) <= set(os.environ["XLA_FLAGS"].split())
     assert pin_xla_cpu() == os.environ["XLA_FLAGS"]
+
+
+def test_the_commit_is_dirty_for_changed_code_not_for_new_results(tmp_path):
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "src").mkdir()
+    (tmp_path / "results").mkdir()
+    (tmp_path / "src" / "code.py").write_text("x = 1\n")
+    (tmp_path / "results" / "row.json").write_text("{}\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "start")
+    clean = git_commit(tmp_path)
+    assert len(clean) == 12 and "+" not in clean
+    (tmp_path / "results" / "row.json").write_text('{"rate": 0.9}\n')  # a row rewritten
+    assert git_commit(tmp_path) == clean
+    (tmp_path / "src" / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == clean + "+dirty"
+    assert git_commit(tmp_path / "missing") == "unknown"
 
 
 def test_records_pair_only_rows_made_the_same_way():

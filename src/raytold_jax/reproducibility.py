@@ -110,9 +110,10 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def git_commit() -> str:
-    """The checkout's commit, with ``+dirty`` when tracked files differ; "unknown" outside git."""
-    root = Path(__file__).resolve().parents[2]
+def git_commit(root: Path | None = None) -> str:
+    """The commit of the checkout at ``root`` (default: this package's), with ``+dirty`` when
+    tracked files other than ``results/`` differ; "unknown" outside git."""
+    root = Path(__file__).resolve().parents[2] if root is None else root
 
     def git(*args: str) -> str:
         done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True)
@@ -120,7 +121,8 @@ def git_commit() -> str:
 
     try:
         commit = git("rev-parse", "--short=12", "HEAD")
-        dirty = git("status", "--porcelain", "--untracked-files=no")
+        # Result files are outputs: writing one must not mark the code that made the next dirty.
+        dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return commit + ("+dirty" if dirty else "")
