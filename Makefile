@@ -33,8 +33,8 @@ setup: $(STAMP)
 PYTEST := $(PY) -m pytest tests -n 2 --dist loadfile
 
 # The unit tests compile with XLA's optimisations off (--xla-fast-compile, tests/conftest.py):
-# compiling is most of their time. The fixture check runs optimised in a subprocess, and the
-# slow tests, which run long programs, optimised.
+# compiling is most of their time. `make test-slow` compiles optimised: the long runs and the
+# bit-for-bit fixture check (which also runs in a fresh process) are there.
 test: $(STAMP)
 	$(PYTEST) -m "not slow" --xla-fast-compile
 
