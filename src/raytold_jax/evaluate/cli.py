@@ -22,7 +22,11 @@ from raytold_jax.evaluate.table import write_table
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
 from raytold_jax.reproducibility import pin_xla_cpu, provenance
 
-DEFAULT_CKPT = "checkpoints/raytold_cpu"
+# Each regime ships the model chosen for it on calibration seeds (docs/raytold_attempts.md):
+# in the paper's regime the one trained on the hybrid planner's own data (eleventh round).
+DEFAULT_CKPTS = {"simulator": "checkpoints/raytold_cpu_sim", "lidar": "checkpoints/raytold_cpu"}
+# The headline regime's model; the benchmarks time it (both models share one architecture).
+DEFAULT_CKPT = DEFAULT_CKPTS["simulator"]
 # `make eval` writes here; the committed reference rows live under results/ and only
 # `make reproduce` (or an explicit --results) writes there.
 DEFAULT_RESULTS = "runs/eval"
@@ -60,7 +64,8 @@ def build_method(
     model), ``raytold`` with mixture ratio ``alpha``, ``seeded`` (the ablation of
     RAY-TOLD without its terminal value: MPPI whose first floor(alpha K) samples are drawn around
     u^pi), ``policy`` (the policy prior alone) or ``latent`` (TD-MPC2-style MPPI in latent
-    space), all but the first with the model at ``ckpt`` (default: the shipped one).
+    space), all but the first with the model at ``ckpt`` (default: the regime's shipped one,
+    ``DEFAULT_CKPTS[perception]``).
     ``value_scale`` != 1 rescales RAY-TOLD's terminal value (``PlannerConfig.value_scale``) and
     is named in the method's file name and label."""
     env_params = env_params or EnvParams()
@@ -77,7 +82,7 @@ def build_method(
         return Method("mppi", "MPPI (Baseline)", make_plan(cfg, env_params), None, cfg, None)
     from raytold_jax.told import load_params
 
-    path = ckpt or DEFAULT_CKPT
+    path = ckpt or DEFAULT_CKPTS[perception]
     if not Path(path).exists():
         raise FileNotFoundError(
             f"no model checkpoint at {path!r}: train one with `make train` or pass CKPT=<run dir>"
@@ -204,7 +209,13 @@ def main(argv: list[str] | None = None) -> None:
         "simulator's obstacle snapshot) or lidar (the deployable regime: the scan alone); "
         "default simulator",
     )
-    parser.add_argument("--ckpt", default=None, help=f"model checkpoint (default {DEFAULT_CKPT})")
+    parser.add_argument(
+        "--ckpt",
+        default=None,
+        help="model checkpoint (default: the regime's shipped model, "
+        + ", ".join(f"{k}: {v}" for k, v in DEFAULT_CKPTS.items())
+        + ")",
+    )
     parser.add_argument(
         "--value-scale",
         type=float,
