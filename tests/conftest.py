@@ -7,6 +7,9 @@ same static fields reuses the compiled program).
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from collections.abc import Callable
 from types import SimpleNamespace
 
@@ -27,15 +30,89 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--xla-fast-compile",
         action="store_true",
-        help="compile with XLA's optimisations off (jax_disable_most_optimizations): about 40%% "
+        help="compile with XLA's optimisations and fusion emitters off: about 40%% "
         "less compile time for unit tests; the fixture check still runs optimised, in a "
         "subprocess (docs/testing.md)",
     )
 
 
+# One compilation cache per test session, shared by its pytest-xdist workers (they inherit
+# the variable from the controller), so that a program both workers build, such as the env's
+# vmapped reset or an op that tests run eagerly, compiles once. It starts empty each session
+# and is removed at the end, so no run is faster for the one before it.
+SESSION_CACHE_ENV = "RAYTOLD_TEST_JAX_CACHE"
+
+
+# XLA:CPU's fusion emitters generate code that takes about twice as long to compile as the
+# older loop emitters (a small RAY-TOLD plan 3.7-3.9 s against 1.7-1.8 s, a tiny TOLD update
+# 14-18 s against 8-9 s, measured beside two evaluation jobs); unit tests compile far more than
+# they run, and no result is made under this flag.
+FAST_COMPILE_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
 def pytest_configure(config: pytest.Config) -> None:
     if config.getoption("--xla-fast-compile"):
         jax.config.update("jax_disable_most_optimizations", True)
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():
+            raise RuntimeError("--xla-fast-compile: JAX's backend started before pytest_configure")
+        flags = os.environ.get("XLA_FLAGS", "")
+        if FAST_COMPILE_XLA_FLAG not in flags:
+            os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_XLA_FLAG}".strip()
+    if not hasattr(config, "workerinput") and SESSION_CACHE_ENV not in os.environ:
+        config.session_cache_dir = tempfile.mkdtemp(prefix="raytold-test-jax-cache-")
+        os.environ[SESSION_CACHE_ENV] = config.session_cache_dir
+    jax.config.update("jax_compilation_cache_dir", os.environ[SESSION_CACHE_ENV])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# The modules that take longest (summed test durations, docs/testing.md), longest first. With
+# `--dist loadfile` the workers take files in collection order, so starting these first keeps
+# one worker from being left alone with a long file at the end (longest-processing-time first).
+LONGEST_MODULES = (
+    "test_told_model",
+    "test_planner_raytold",
+    "test_train",
+    "test_env_environment",
+    "test_evaluate",
+    "test_planner",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    def rank(item: pytest.Item) -> int:
+        name = item.path.stem
+        return LONGEST_MODULES.index(name) if name in LONGEST_MODULES else len(LONGEST_MODULES)
+
+    items.sort(key=rank)  # stable: each module keeps its own order
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    cache_dir = getattr(config, "session_cache_dir", None)
+    if cache_dir is not None:
+        shutil.rmtree(cache_dir, ignore_errors=True)
+        del os.environ[SESSION_CACHE_ENV]
+
+
+# XLA's own optimisations, for the few programs that tests run hundreds of times: there run
+# time dominates, and under --xla-fast-compile a 256-env step ran 9x slower (125 ms against 14
+# ms, for 3x the compile time: 7 s against 2 s, measured beside two evaluation jobs).
+OPTIMISED_COMPILE = {
+    "xla_cpu_use_fusion_emitters": True,
+    "xla_backend_optimization_level": 3,
+    "xla_llvm_disable_expensive_passes": False,
+}
+
+
+@pytest.fixture(scope="session")
+def jit_run_bound(pytestconfig: pytest.Config) -> Callable:
+    """``jax.jit`` for a program run hundreds of times: compiled with XLA's optimisations even
+    under --xla-fast-compile (``OPTIMISED_COMPILE``)."""
+    fast = pytestconfig.getoption("--xla-fast-compile")
+    options = OPTIMISED_COMPILE if fast else None
+    return lambda fun, **kwargs: jax.jit(fun, compiler_options=options, **kwargs)
 
 
 @pytest.fixture(scope="session")
@@ -85,9 +162,10 @@ def take(tree, i: int):
 
 
 @pytest.fixture(scope="session")
-def jit_vstep() -> Callable:
-    """``step`` vmapped over keys, states and actions (params shared)."""
-    return jax.jit(jax.vmap(step, in_axes=(0, 0, 0, None)))
+def jit_vstep(jit_run_bound: Callable) -> Callable:
+    """``step`` vmapped over keys, states and actions (params shared); optimised, since the
+    episode fixtures step it hundreds of times."""
+    return jit_run_bound(jax.vmap(step, in_axes=(0, 0, 0, None)))
 
 
 def empty_state(params: EnvParams, ego: tuple[float, float, float, float]) -> EnvState:

@@ -222,6 +222,10 @@ def test_scenarios_are_paired_across_planners():
         assert np.all(run["steps"] <= 20)
 
 
+# Bit-equality across batch sizes is a property of the code XLA generates for results: under
+# `make test`'s --xla-fast-compile flags the gathered batch rounds clearances apart in the last
+# bits, so this check runs with the optimised programs, in `make test-slow`.
+@pytest.mark.slow
 def test_compacting_finished_episodes_changes_nothing():
     """Gathering the stragglers into a smaller batch gives the same episodes as the full batch."""
     params = EnvParams(max_steps=60)
@@ -254,7 +258,7 @@ def test_closed_loop_trace_agrees_with_run_episodes():
     np.testing.assert_allclose(
         trace["clearance"].min(axis=0, where=trace["live"], initial=np.inf),
         episodes["min_clearance"],
-        rtol=1e-5,  # two programs: they may round the last bits apart
+        rtol=1e-4,  # two programs may round the last bits apart (2e-5 under --xla-fast-compile)
     )
 
 

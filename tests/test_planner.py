@@ -69,11 +69,11 @@ INERT = EnvParams(
 
 
 @pytest.fixture(scope="module")
-def run_episode(plan):
+def run_episode(plan, jit_run_bound):
     """``run_episode(state, params)``: 300 closed-loop steps of ``plan`` and ``step``; returns
     (ego trajectory (T, 4), success, collision). One compiled program for every state and every
-    ``EnvParams`` with the same static fields."""
-    closed_loop = jax.jit(functools.partial(_closed_loop, plan))
+    ``EnvParams`` with the same static fields, optimised since it runs 300 plans."""
+    closed_loop = jit_run_bound(functools.partial(_closed_loop, plan))
 
     def run(state: EnvState, params: EnvParams):
         plan_state = init_plan_state(observe(state, params), CFG)

@@ -29,7 +29,7 @@ SMALL = dict(num_samples=64, horizon=10, iterations=2)
 
 @pytest.fixture(scope="module")
 def scene():
-    obs, state = reset(jax.random.PRNGKey(11), PARAMS)
+    obs, state = jax.jit(reset)(jax.random.PRNGKey(11), PARAMS)
     return obs, state
 
 
@@ -40,7 +40,7 @@ def model_params():
 
 def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
     obs, _ = scene
-    zero = jax.tree.map(jnp.zeros_like, model_params)
+    zero = jax.tree.map(np.zeros_like, model_params)  # numpy: no program to compile
     baseline = make_plan(PlannerConfig(**SMALL), PARAMS)
     value_only = make_plan(PlannerConfig(method="raytold", alpha=0.0, **SMALL), PARAMS, MODEL_CFG)
     state = init_plan_state(obs, PlannerConfig(**SMALL))
@@ -50,13 +50,17 @@ def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
         a_value, s_value = jax.jit(value_only)(zero, state, key)
         np.testing.assert_allclose(a_value, a_base, rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(s_value.mean, s_base.mean, rtol=1e-6, atol=1e-6)
+
     # A non-zero value function changes the choice (TD-MPC2 zero-initialises the value heads'
     # last layer, so perturb every weight to get one).
-    leaves, tree = jax.tree.flatten(model_params)
-    keys = jax.random.split(jax.random.PRNGKey(5), len(leaves))
-    noisy = jax.tree.unflatten(
-        tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
-    )
+    @jax.jit
+    def perturbed(params):
+        leaves, tree = jax.tree.flatten(params)
+        keys = jax.random.split(jax.random.PRNGKey(5), len(leaves))
+        noise = [0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
+        return jax.tree.unflatten(tree, [x + n for x, n in zip(leaves, noise, strict=True)])
+
+    noisy = perturbed(model_params)
     a_random, _ = jax.jit(value_only)(noisy, state, jax.random.PRNGKey(0))
     a_base = jax.jit(baseline)(None, state, jax.random.PRNGKey(0))[0]
     assert not np.allclose(a_random, a_base)
@@ -69,7 +73,7 @@ def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
     # With the policy samples in play, the ablation is RAY-TOLD with a zero value: the same
     # samples around u^pi, scored without the value (the Q heads alone zeroed, so u^pi is the
     # noisy model's), and unlike the baseline.
-    zero_q = {**noisy, "q": jax.tree.map(jnp.zeros_like, noisy["q"])}
+    zero_q = {**noisy, "q": jax.tree.map(np.zeros_like, noisy["q"])}
     seeded_cfg = PlannerConfig(method="raytold", alpha=0.25, use_terminal_value=False, **SMALL)
     key0 = jax.random.PRNGKey(0)
     a_seeded, _ = jax.jit(make_plan(seeded_cfg, PARAMS, MODEL_CFG))(noisy, state, key0)

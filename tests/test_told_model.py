@@ -248,15 +248,19 @@ def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
         np.testing.assert_allclose(unweighted[name], plain[name], rtol=1e-6)
     for name in ("consistency_loss", "reward_loss"):
         np.testing.assert_allclose(weighted[name], plain[name], rtol=1e-6)
-    # The expected extra term, from the public pieces (update's model-loss key is its first split).
-    params = agent.params
-    k_model, _ = jax.random.split(key)
-    next_z = encode(params, batch["obs"][1:], TINY)
-    targets = td_target(params, next_z, batch["reward"], batch["terminated"], k_model, TINY)
-    logits = q_logits_n(
-        params["q"], encode(params, views, TINY), normalize_action(batch["action"][0], TINY), TINY
-    )
-    view_ce = jnp.mean(soft_cross_entropy(logits, targets[0], TINY))
+
+    # The expected extra term, from the public pieces (update's model-loss key is its first
+    # split), in one program: run op by op it would compile every primitive on its own.
+    @jax.jit
+    def views_cross_entropy(params, batch, views, key):
+        k_model, _ = jax.random.split(key)
+        next_z = encode(params, batch["obs"][1:], TINY)
+        targets = td_target(params, next_z, batch["reward"], batch["terminated"], k_model, TINY)
+        action = normalize_action(batch["action"][0], TINY)
+        logits = q_logits_n(params["q"], encode(params, views, TINY), action, TINY)
+        return jnp.mean(soft_cross_entropy(logits, targets[0], TINY))
+
+    view_ce = views_cross_entropy(agent.params, batch, views, key)
     extra = weighted["value_loss"] - plain["value_loss"]
     np.testing.assert_allclose(extra, view_ce / h, rtol=1e-4)
 

@@ -247,26 +247,36 @@ def test_planner_views_are_the_planners_terminal_observations():
     cfg = preset("smoke", planner_view_fraction=1.0, planner_view_steps=steps)
     trainer = loop.make_train(cfg)
     assert trainer.buffer.lookback == steps
+
     # x_t a few steps after x_{t-L}, so that the two differ in ego state (the view must use the
     # ego at t and the hypotheses and goal of x_{t-L}).
-    then, state = jax.vmap(reset, in_axes=(0, None))(
-        jax.random.split(jax.random.key(0), 4), cfg.env
-    )
-    drive = jax.vmap(step, in_axes=(0, 0, None, None))
-    for i in range(4):
-        keys = jax.random.split(jax.random.key(10 + i), 4)
-        now, state, *_ = drive(keys, state, jnp.array([3.0, 0.3]), cfg.env)
+    @jax.jit  # one program: run op by op, reset and step would compile every primitive alone
+    def drive_a_little(key):
+        then, state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(key, 4), cfg.env)
+        drive = jax.vmap(step, in_axes=(0, 0, None, None))
+        for i in range(4):
+            keys = jax.random.split(jax.random.key(10 + i), 4)
+            now, state, *_ = drive(keys, state, jnp.array([3.0, 0.3]), cfg.env)
+        return then, now
+
+    then, now = drive_a_little(jax.random.key(0))
     assert not np.allclose(now[:, :4], then[:, :4])
     window = jnp.broadcast_to(now, (cfg.told.horizon + 1,) + now.shape)
     batch = {"obs": window, "lookback_obs": then, "has_lookback": jnp.array([1.0, 1.0, 0.0, 1.0])}
     viewed, used = jax.jit(trainer.with_planner_views)(batch, jax.random.key(1))
     assert "lookback_obs" not in viewed and float(used) == 0.75
     planner = PlannerConfig(method="raytold", horizon=steps)
+
+    @jax.jit
+    @jax.vmap
+    def view_of(then, now):
+        goal = then[:2] + then[4:6]
+        hypotheses = hypotheses_from_observation(then, cfg.env)
+        return terminal_observations(now[None, :4], goal, hypotheses, planner, cfg.env)[0]
+
+    expected = view_of(then, now)
     for i in (0, 1, 3):
-        goal = then[i, :2] + then[i, 4:6]
-        hypotheses = hypotheses_from_observation(then[i], cfg.env)
-        expected = terminal_observations(now[i, None, :4], goal, hypotheses, planner, cfg.env)[0]
-        np.testing.assert_allclose(viewed["obs"][0, i], expected, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(viewed["obs"][0, i], expected[i], rtol=1e-5, atol=1e-4)
         assert not np.allclose(viewed["obs"][0, i], now[i])
     # No x_{t-L}: the real observation stays; the rest of the window is never touched.
     np.testing.assert_array_equal(viewed["obs"][0, 2], now[2])
