@@ -289,6 +289,10 @@ def test_build_method_names_and_configs():
         build_method("mppi", value_scale=1.5)
     with pytest.raises(ValueError, match="unknown method"):
         build_method("cem", value_scale=1.5)
+    # Each regime loads the model chosen for it unless told otherwise.
+    assert build_method("raytold", 0.1).ckpt == "checkpoints/raytold_cpu_sim"
+    assert build_method("raytold", 0.1, perception="lidar").ckpt == "checkpoints/raytold_cpu"
+    assert build_method("policy", ckpt="checkpoints/raytold_cpu").ckpt == "checkpoints/raytold_cpu"
 
 
 def test_results_folder_names_suites_and_seed_ranges(tmp_path):
