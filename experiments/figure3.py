@@ -79,9 +79,10 @@ def main() -> None:
     runs = {name: subset(run, chosen) for name, run in runs.items()}
     print(f"scenarios: {seeds}")
     labels = {m.name: m.label for m in methods}
-    plot_trajectories(runs, labels, seeds, params, Path(args.out))
+    plot_trajectories(runs, labels, seeds, params, Path(args.out), args.perception)
     print(f"wrote {args.out}")
-    animate(runs, labels, params, Path(args.gif))  # the first, most telling, scenario
+    # The GIF shows the first, most telling, scenario.
+    animate(runs, labels, params, Path(args.gif), args.perception)
     print(f"wrote {args.gif}")
 
 

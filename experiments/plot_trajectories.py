@@ -87,7 +87,7 @@ def draw_panel(
     ax.legend(loc="lower right", fontsize=7)
 
 
-def plot_trajectories(runs, labels, seeds, params, out: Path) -> None:
+def plot_trajectories(runs, labels, seeds, params, out: Path, perception: str) -> None:
     cols = 2 if len(seeds) > 1 else 1
     rows = int(np.ceil(len(seeds) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(7.5 * cols, 4.0 * rows), squeeze=False)
@@ -95,13 +95,15 @@ def plot_trajectories(runs, labels, seeds, params, out: Path) -> None:
         draw_panel(axes.flat[i], runs, labels, i, params)
     for ax in list(axes.flat)[len(seeds) :]:
         ax.axis("off")
+    # SPEC §2: every figure says which perception regime made it.
+    fig.suptitle(f"perception regime: {perception}")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
 
 
-def animate(runs, labels, params: EnvParams, out: Path, stride: int = 2) -> None:
+def animate(runs, labels, params: EnvParams, out: Path, perception: str, stride: int = 2) -> None:
     """GIF of scenario 0 with every method's ego moving through the same crowd."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -133,7 +135,8 @@ def animate(runs, labels, params: EnvParams, out: Path, stride: int = 2) -> None
                 label=labels[name] + (f" ({run['outcome'][0]})" if t >= n - 1 else ""),
             )
         ax.legend(loc="upper left", fontsize=7)
-        ax.set_title(f"seed {int(longest['seed'][0])}   t = {t * params.dt:.1f} s")
+        seed = int(longest["seed"][0])
+        ax.set_title(f"seed {seed}   t = {t * params.dt:.1f} s   ({perception} regime)")
 
     anim = FuncAnimation(fig, frame, frames=range(0, steps, stride))
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -165,10 +168,10 @@ def main() -> None:
     ]
     runs = record(methods, args.seeds, params)
     labels = {m.name: m.label for m in methods}
-    plot_trajectories(runs, labels, args.seeds, params, Path(args.out))
+    plot_trajectories(runs, labels, args.seeds, params, Path(args.out), args.perception)
     print(f"wrote {args.out}")
     if args.gif:
-        animate(runs, labels, params, Path(args.gif))
+        animate(runs, labels, params, Path(args.gif), args.perception)
         print(f"wrote {args.gif}")
 
 

@@ -63,7 +63,7 @@ def main() -> None:
         embedded[:, 0], embedded[:, 1], c=shown, cmap="RdYlBu", s=6, vmin=0, vmax=1.5
     )
     fig.colorbar(points, ax=ax, label="distance to nearest obstacle surface (m, clipped at 1.5)")
-    ax.set_title(f"t-SNE of z_t ({len(pick)} states, RAY-TOLD α=0.1 rollouts)")
+    ax.set_title(f"t-SNE of z_t ({len(pick)} states, RAY-TOLD α=0.1, {args.perception} regime)")
     ax.set_xticks([])
     ax.set_yticks([])
     fig.tight_layout()
