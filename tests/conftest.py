@@ -274,6 +274,31 @@ def reference_scan(
     return ranges, hit_vel, ambiguous
 
 
+def perturbed(tree, scale: float = 1.0, seed: int = 1):
+    """``tree`` with N(0, scale^2) noise added to every float leaf (and 3 to every integer
+    one), drawn with NumPy on the host: random values everywhere, not just the zeros of a fresh
+    init, and no program to compile (a jitted perturbation of a TOLD model took 2-7 s)."""
+    rng = np.random.default_rng(seed)
+
+    def noisy(x):
+        x = np.asarray(x)
+        if np.issubdtype(x.dtype, np.floating):
+            return jnp.asarray(x + scale * rng.normal(size=x.shape).astype(x.dtype))
+        return jnp.asarray(x + 3)
+
+    return jax.tree.map(noisy, tree)
+
+
+@pytest.fixture(scope="session")
+def smoke_model_params() -> dict:
+    """``init_params(key(0))`` of the ``smoke`` model preset, built once per session for every
+    test that plans or acts with a small model (each file's own init compiled for 2 s)."""
+    from raytold_jax.told import init_params
+    from raytold_jax.train.config import preset
+
+    return init_params(jax.random.key(0), preset("smoke").told)
+
+
 @pytest.fixture(scope="session")
 def helpers() -> SimpleNamespace:
     """The plain helper functions above, as a fixture (tests import nothing from conftest)."""
@@ -282,4 +307,5 @@ def helpers() -> SimpleNamespace:
         with_obstacle=with_obstacle,
         reference_scan=reference_scan,
         take=take,
+        perturbed=perturbed,
     )

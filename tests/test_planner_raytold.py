@@ -34,11 +34,11 @@ def scene():
 
 
 @pytest.fixture(scope="module")
-def model_params():
-    return init_params(jax.random.PRNGKey(0), MODEL_CFG)
+def model_params(smoke_model_params):
+    return smoke_model_params  # MODEL_CFG's: the session's shared init
 
 
-def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
+def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params, helpers):
     obs, _ = scene
     zero = jax.tree.map(np.zeros_like, model_params)  # numpy: no program to compile
     baseline = make_plan(PlannerConfig(**SMALL), PARAMS)
@@ -53,14 +53,7 @@ def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params):
 
     # A non-zero value function changes the choice (TD-MPC2 zero-initialises the value heads'
     # last layer, so perturb every weight to get one).
-    @jax.jit
-    def perturbed(params):
-        leaves, tree = jax.tree.flatten(params)
-        keys = jax.random.split(jax.random.PRNGKey(5), len(leaves))
-        noise = [0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
-        return jax.tree.unflatten(tree, [x + n for x, n in zip(leaves, noise, strict=True)])
-
-    noisy = perturbed(model_params)
+    noisy = helpers.perturbed(model_params, scale=0.3, seed=5)
     a_random, _ = jax.jit(value_only)(noisy, state, jax.random.PRNGKey(0))
     a_base = jax.jit(baseline)(None, state, jax.random.PRNGKey(0))[0]
     assert not np.allclose(a_random, a_base)
@@ -234,7 +227,9 @@ def test_policy_anchor_scores_u_pi_itself():
     ("num_samples", "alpha", "anchors"),
     [(256, 0.1, 7), (256, 1.0, 0), (10, 0.3, 6), (4, 0.0, 3), (1, 0.0, 0), (8, 0.9, 0)],
 )
-def test_anchors_fit_whatever_room_the_mean_leaves(num_samples, alpha, anchors, scene):
+def test_anchors_fit_whatever_room_the_mean_leaves(
+    num_samples, alpha, anchors, scene, model_params
+):
     """Every K and alpha in [0, 1] is a valid config: the noise-free anchors shrink to leave one
     noisy sample around the mean (none at alpha = 1), and the first floor(alpha K) samples stay
     the policy's."""
@@ -243,8 +238,7 @@ def test_anchors_fit_whatever_room_the_mean_leaves(num_samples, alpha, anchors, 
     assert cfg.num_policy_samples + anchors <= num_samples
     obs, _ = scene
     plan = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))
-    params = init_params(jax.random.PRNGKey(0), MODEL_CFG)
-    action, _ = plan(params, init_plan_state(obs, cfg), jax.random.PRNGKey(0))
+    action, _ = plan(model_params, init_plan_state(obs, cfg), jax.random.PRNGKey(0))
     assert np.all(np.isfinite(np.asarray(action)))
 
 

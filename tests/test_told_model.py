@@ -50,13 +50,17 @@ def env_obs() -> jax.Array:
 
     @jax.jit
     def rollout(key):
-        obs, state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(key, 8), params)
-        for i in range(5):
-            keys = jax.random.split(jax.random.fold_in(key, i), 8)
+        _, state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(key, 8), params)
+
+        def one(state, step_key):  # a scan: one env step to compile, not five
+            keys = jax.random.split(step_key, 8)
             obs, state, *_ = jax.vmap(step, in_axes=(0, 0, None, None))(
                 keys, state, jnp.array([3.0, 0.2]), params
             )
-        return obs
+            return state, obs
+
+        _, obs = jax.lax.scan(one, state, jax.random.split(key, 5))
+        return obs[-1]
 
     return rollout(jax.random.key(1))
 
@@ -119,22 +123,17 @@ def test_public_api_shapes_units_and_simnorm(env_obs):
     assert out["r"].shape == out["q"].shape == out["q2"].shape == (8,)
 
 
-def _randomise_heads(params, key):
-    """Q/target heads start at exactly 0 (zero-initialised output layer); give them weights."""
-
-    def noisy(tree, k):
-        leaves, treedef = jax.tree.flatten(tree)
-        keys = jax.random.split(k, len(leaves))
-        return treedef.unflatten(
-            [x + 0.3 * jax.random.normal(kk, x.shape) for x, kk in zip(leaves, keys, strict=True)]
-        )
-
-    k1, k2 = jax.random.split(key)
-    return {**params, "q": noisy(params["q"], k1), "target_q": noisy(params["target_q"], k2)}
+@pytest.fixture(scope="module")
+def noisy_heads_params(helpers) -> dict:
+    """TINY's init with weights in the Q and target heads (their output layer starts at
+    exactly 0), perturbed on the host."""
+    params = init_params(jax.random.key(0), TINY)
+    q = helpers.perturbed(params["q"], scale=0.3, seed=1)
+    return {**params, "q": q, "target_q": helpers.perturbed(params["target_q"], 0.3, seed=2)}
 
 
-def test_q_value_reduces_heads_by_mean_or_min(env_obs):
-    params = jax.jit(_randomise_heads)(init_params(jax.random.key(0), TINY), jax.random.key(1))
+def test_q_value_reduces_heads_by_mean_or_min(env_obs, noisy_heads_params):
+    params = noisy_heads_params
     z = encode(params, env_obs, TINY)
     a = policy_mean(params, z, TINY)
     per_head = logits_to_value(q_logits_n(params["q"], z, normalize_action(a, TINY), TINY), TINY)
@@ -147,8 +146,8 @@ def test_q_value_reduces_heads_by_mean_or_min(env_obs):
     assert tuple(Q_HEAD_REDUCTIONS) == VALUE_HEADS  # what the planner's config accepts
 
 
-def test_td_target_is_not_bootstrapped_across_termination():
-    params = jax.jit(_randomise_heads)(init_params(jax.random.key(0), TINY), jax.random.key(1))
+def test_td_target_is_not_bootstrapped_across_termination(noisy_heads_params):
+    params = noisy_heads_params
     next_z = jax.jit(encode, static_argnums=2)(
         params, jax.random.uniform(jax.random.key(2), (16, 186)) * 5.0, TINY
     )
@@ -165,10 +164,10 @@ def test_td_target_is_not_bootstrapped_across_termination():
     np.testing.assert_array_equal(mixed, jnp.where(mask > 0, reward, going))
 
 
-def test_td_target_bootstraps_from_the_stored_next_action_where_there_is_one():
+def test_td_target_bootstraps_from_the_stored_next_action_where_there_is_one(noisy_heads_params):
     """td_bootstrap "behaviour" (SARSA): a' is the buffer's next action where it exists, so the
     target is r + γ min_heads Q(z', a') for that a'; elsewhere it is the policy's target."""
-    params = jax.jit(_randomise_heads)(init_params(jax.random.key(0), TINY), jax.random.key(1))
+    params = noisy_heads_params
     next_z = jax.jit(encode, static_argnums=2)(
         params, jax.random.uniform(jax.random.key(2), (16, 186)) * 5.0, TINY
     )
@@ -189,21 +188,12 @@ def test_td_target_bootstraps_from_the_stored_next_action_where_there_is_one():
 
 def test_update_overfits_a_fixed_small_batch(env_obs):
     """On one fixed batch whose transitions all terminate (so the TD targets are the fixed
-    rewards), 150 updates cut the reward and value losses by >= 5x and the consistency loss
-    by >= 2x."""
-    h, b = TINY.horizon, 8
-    key = jax.random.key(7)
-    obs = jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)])
-    batch = {
-        "obs": obs,
-        "action": jax.random.uniform(key, (h, b, 2), minval=-1.0, maxval=1.0) * BOUND,
-        "reward": jnp.linspace(-100.0, 300.0, h * b).reshape(h, b),
-        "terminated": jnp.ones((h, b)),
-        "valid": jnp.ones((h, b)),
-    }
+    rewards), 100 updates cut the reward and value losses by >= 5x and the consistency loss
+    by >= 2x (about 8x and 100x, measured)."""
+    batch = _window_batch(env_obs, TINY.horizon, terminated=1.0, seed=7)
     agent = init_agent(jax.random.key(0), TINY)
     history = []
-    for k in jax.random.split(jax.random.key(1), 150):
+    for k in jax.random.split(jax.random.key(1), 100):
         agent, step_metrics = jit_update(agent, batch, k)
         history.append(step_metrics)
     metrics = jax.tree.map(lambda *v: jnp.stack(v), *history)
@@ -213,19 +203,23 @@ def test_update_overfits_a_fixed_small_batch(env_obs):
     assert last["reward_loss"] < first["reward_loss"] / 5, (first, last)
     assert last["value_loss"] < first["value_loss"] / 5, (first, last)
     assert last["consistency_loss"] < first["consistency_loss"] / 2, (first, last)
-    assert int(agent.updates) == 150
+    assert int(agent.updates) == 100
 
 
-def _window_batch(env_obs: jax.Array, h: int) -> dict:
-    """A training batch of windows over the B observations ``env_obs``, rolled in time."""
-    b = env_obs.shape[0]
-    return {
-        "obs": jnp.stack([jnp.roll(env_obs, t, axis=0) for t in range(h + 1)]),
-        "action": jax.random.uniform(jax.random.key(2), (h, b, 2), minval=-1.0, maxval=1.0) * BOUND,
-        "reward": jnp.linspace(-100.0, 300.0, h * b).reshape(h, b),
-        "terminated": jnp.zeros((h, b)),
-        "valid": jnp.ones((h, b)),
+def _window_batch(env_obs: jax.Array, h: int, terminated: float = 0.0, seed: int = 2) -> dict:
+    """A training batch of windows over the B observations ``env_obs``, rolled in time, with
+    uniform random actions; built with NumPy on the host (op by op, JAX would compile each)."""
+    obs = np.asarray(env_obs)
+    b = obs.shape[0]
+    action = np.random.default_rng(seed).uniform(-1.0, 1.0, (h, b, 2)) * BOUND
+    batch = {
+        "obs": np.stack([np.roll(obs, t, axis=0) for t in range(h + 1)]),
+        "action": action,
+        "reward": np.linspace(-100.0, 300.0, h * b).reshape(h, b),
+        "terminated": np.full((h, b), terminated),
+        "valid": np.ones((h, b)),
     }
+    return {name: jnp.asarray(x, jnp.float32) for name, x in batch.items()}
 
 
 def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
@@ -234,7 +228,7 @@ def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
     0's weight), and leaves the consistency and reward losses as they are."""
     h, b = TINY.horizon, 8
     batch = _window_batch(env_obs, h)
-    views = env_obs[::-1]
+    views = jnp.asarray(np.asarray(env_obs)[::-1])  # reversed on the host: no program
     agent = init_agent(jax.random.key(0), TINY)
     key = jax.random.key(3)
 
@@ -265,18 +259,15 @@ def test_view_observations_add_a_value_term_only_where_weighted(env_obs):
     np.testing.assert_allclose(extra, view_ce / h, rtol=1e-4)
 
 
-def test_view_loss_reaches_the_encoder_only_when_asked(env_obs):
+def test_view_loss_reaches_the_encoder_only_when_asked(env_obs, helpers):
     """``view_loss_trains_encoder``: the views change the model loss's encoder gradient when
     True and leave it as without views when False; the Q heads learn from them both ways."""
     h, b = TINY.horizon, 8
     batch = _window_batch(env_obs, h)
-    viewed = {**batch, "view_obs": env_obs[::-1], "view_weight": jnp.ones(b)}
+    viewed = {**batch, "view_obs": np.asarray(env_obs)[::-1].copy(), "view_weight": jnp.ones(b)}
     params = init_agent(jax.random.key(0), TINY).params
     # The Q heads' output layers start at zero, which would block any gradient to the encoder.
-    leaves, tree = jax.tree.flatten(params["q"])
-    keys = jax.random.split(jax.random.key(4), len(leaves))
-    noisy = [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
-    params = {**params, "q": jax.tree.unflatten(tree, noisy)}
+    params = {**params, "q": helpers.perturbed(params["q"], scale=0.1, seed=4)}
     model_params = {k: params[k] for k in MODEL_KEYS}
     frozen = dataclasses.replace(TINY, view_loss_trains_encoder=False)
 

@@ -12,7 +12,7 @@ import pytest
 
 from raytold_jax.env import EnvParams, reset, step
 from raytold_jax.planner import PlannerConfig, init_plan_state
-from raytold_jax.told import init_agent, init_params, load_params
+from raytold_jax.told import init_agent, load_params
 from raytold_jax.train import loop
 from raytold_jax.train.checkpoint import (
     ConfigMismatchError,
@@ -48,23 +48,10 @@ def test_presets_validate_and_name_bad_fields():
         preset("tpu")
 
 
-def _perturbed(tree):
-    """Random values in every leaf (Adam moments and counters included), not just zeros; drawn
-    with NumPy on the host, which compiles nothing."""
-    rng = np.random.default_rng(1)
-
-    def noisy(x):
-        x = np.asarray(x)
-        if np.issubdtype(x.dtype, np.floating):
-            return jnp.asarray(x + rng.normal(size=x.shape).astype(x.dtype))
-        return jnp.asarray(x + 3)
-
-    return jax.tree.map(noisy, tree)
-
-
-def test_checkpoint_save_restore_is_bit_identical(tmp_path):
+def test_checkpoint_save_restore_is_bit_identical(tmp_path, helpers):
     cfg = preset("smoke")
-    agent = _perturbed(init_agent(jax.random.key(0), cfg.told))
+    # Random values in every leaf (Adam moments and counters included), not just zeros.
+    agent = helpers.perturbed(init_agent(jax.random.key(0), cfg.told))
     key = jax.random.key(42)
     manager = checkpoint_manager(tmp_path)
     save_checkpoint(manager, cfg, agent, 7, 28, key)
@@ -149,7 +136,7 @@ def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, mo
     assert [r["step"] for r in _metrics(tmp_path)] == [10, 20, 30]
 
 
-def test_planner_behaviour_acts_with_the_model():
+def test_planner_behaviour_acts_with_the_model(smoke_model_params):
     """behaviour="planner": the hybrid planner (a tiny one) acts with the model being trained.
     (Only the behaviour is compiled here; the train step calls the same function.)"""
     tiny = PlannerConfig(method="raytold", alpha=0.25, num_samples=16, horizon=4, iterations=1)
@@ -158,7 +145,7 @@ def test_planner_behaviour_acts_with_the_model():
     obs, env_state = jax.jit(jax.vmap(reset, in_axes=(0, None)))(
         jax.random.split(jax.random.key(0), 4), cfg.env
     )
-    params = init_params(jax.random.key(1), cfg.told)
+    params = smoke_model_params  # cfg.told is the smoke model
     plan_state = init_plan_state(obs, tiny)
     action, plan_state = jax.jit(trainer.behaviour)(
         params, obs, env_state, plan_state, jax.random.key(2)
@@ -254,10 +241,15 @@ def test_planner_views_are_the_planners_terminal_observations():
     def drive_a_little(key):
         then, state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(key, 4), cfg.env)
         drive = jax.vmap(step, in_axes=(0, 0, None, None))
-        for i in range(4):
-            keys = jax.random.split(jax.random.key(10 + i), 4)
-            now, state, *_ = drive(keys, state, jnp.array([3.0, 0.3]), cfg.env)
-        return then, now
+
+        def one(state, step_key):  # a scan: one env step to compile, not four
+            now, state, *_ = drive(
+                jax.random.split(step_key, 4), state, jnp.array([3.0, 0.3]), cfg.env
+            )
+            return state, now
+
+        _, now = jax.lax.scan(one, state, jax.random.split(jax.random.key(10), 4))
+        return then, now[-1]
 
     then, now = drive_a_little(jax.random.key(0))
     assert not np.allclose(now[:, :4], then[:, :4])
