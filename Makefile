@@ -30,7 +30,7 @@ setup: $(STAMP)
 # counts as a pass there: nothing may be marked slow), `make test-all` everything.
 # Two pytest workers (pytest-xdist), one test file each at a time: XLA compiles a program on
 # one thread, so the second core halves the wall time, and a file's shared fixtures compile once.
-PYTEST := $(PY) -m pytest tests -n 2 --dist loadfile
+PYTEST := $(PY) -m pytest tests -n 2 --dist loadfile --no-loadscope-reorder
 
 # The unit tests compile with XLA's optimisations off (--xla-fast-compile, tests/conftest.py):
 # compiling is most of their time. `make test-slow` compiles optimised: the long runs and the

@@ -69,14 +69,15 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 # The modules that take longest (summed test durations, docs/testing.md), longest first. With
-# `--dist loadfile` the workers take files in collection order, so starting these first keeps
+# `--dist loadfile --no-loadscope-reorder` the workers take files in collection order (without
+# the flag, pytest-xdist reorders files by their number of tests), so starting these first keeps
 # one worker from being left alone with a long file at the end (longest-processing-time first).
 LONGEST_MODULES = (
     "test_told_model",
-    "test_planner_raytold",
     "test_train",
-    "test_env_environment",
+    "test_planner_raytold",
     "test_evaluate",
+    "test_env_environment",
     "test_planner",
 )
 

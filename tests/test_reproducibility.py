@@ -18,6 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -68,9 +69,18 @@ def test_pinned_flags_keep_other_flags_and_replace_their_own():
     assert pinned_flags(flags) == flags
 
 
-def test_the_suite_runs_pinned_and_pinning_again_is_harmless():
+def test_the_suite_runs_pinned_and_pinning_again_is_harmless(monkeypatch):
     assert set(PINNED_XLA_FLAGS) <= set(os.environ["XLA_FLAGS"].split())
     assert pin_xla_cpu() == os.environ["XLA_FLAGS"]
+    jax.devices()  # the backend is running from here on
+    # The pin in another order (a flag added after it, as --xla-fast-compile does) is the pin.
+    reordered = " ".join(reversed(os.environ["XLA_FLAGS"].split()))
+    monkeypatch.setenv("XLA_FLAGS", reordered)
+    assert pin_xla_cpu() == reordered
+    # Without one of the pinned flags it is too late to pin: refused, naming the flags to export.
+    monkeypatch.setenv("XLA_FLAGS", " ".join(PINNED_XLA_FLAGS[:-1]))
+    with pytest.raises(RuntimeError, match="export XLA_FLAGS"):
+        pin_xla_cpu()
 
 
 def test_the_commit_is_dirty_for_changed_code_not_for_new_results(tmp_path):

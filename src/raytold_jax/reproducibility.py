@@ -59,9 +59,10 @@ def pin_xla_cpu(compilation_cache: bool = False) -> str:
             f"{PIN_ENV}=0: XLA:CPU is not pinned; results may differ on another CPU", stacklevel=2
         )
         return os.environ.get("XLA_FLAGS", "")
-    flags = pinned_flags(os.environ.get("XLA_FLAGS", ""))
-    if flags == os.environ.get("XLA_FLAGS"):
-        return flags
+    current = os.environ.get("XLA_FLAGS", "")
+    flags = pinned_flags(current)
+    if sorted(flags.split()) == sorted(current.split()):  # already pinned, in whatever order
+        return current
     from jax._src import xla_bridge
 
     if xla_bridge.backends_are_initialized():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.stats
 
 Z_95 = 1.959963984540054
 
@@ -114,4 +113,8 @@ def _two_sided_p(mean: float, stderr: float, t_dof: int | None = None) -> float:
     score = abs(mean) / stderr
     if t_dof is None:
         return math.erfc(score / math.sqrt(2.0))
+    # Imported here: scipy.stats takes 1-2 s to import, and only this seeds-level test needs it
+    # (every evaluation, test worker and CLI call would pay it otherwise).
+    import scipy.stats
+
     return float(2.0 * scipy.stats.t.sf(score, t_dof))
