@@ -1,0 +1,123 @@
+"""Is the env step's gap to its roofline the cost of launching kernels? (docs/roofline.md)
+
+    python benchmarks/probe_kernel_launch.py
+
+XLA:CPU runs a compiled program as a sequence of kernels (fusions, copies, sorts, calls), each
+launched by its runtime at some fixed cost. This probe measures that cost as the slope of the
+time of a chain of tiny sorts (8 floats; XLA fuses nothing across a sort) between two lengths,
+at the top level of a program and inside a ``fori_loop``, and counts the top-level kernels of
+the 256-env step and of the social-force step (every instruction of the entry computation but
+parameters, constants, tuples and bitcasts; a loop or call is one kernel, its body compiled
+into one function). Their kernels times the top-level cost is what launching costs them, next
+to their measured time. Medians of 300 calls, all in one process. Prints; writes nothing.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from raytold_jax.reproducibility import pin_xla_cpu
+
+pin_xla_cpu()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_env import batched_arenas, full_step_fns  # noqa: E402
+
+from raytold_jax.env import EnvParams, crowd_step  # noqa: E402
+
+CHAINS = (64, 512)
+CALLS = 300
+NOT_KERNELS = frozenset({"parameter", "constant", "get-tuple-element", "tuple", "bitcast"})
+
+
+def top_level_kernels(fn: Callable, *args: object) -> int:
+    """Kernels the entry computation of ``jax.jit(fn)``'s compiled program launches."""
+    text = jax.jit(fn).lower(*args).compile().as_text()
+    entry = text[text.index("\nENTRY") :].split("\n}", 1)[0]
+    opcodes = [
+        re.search(r"([a-z][a-z0-9-]*)\(", re.sub(r"/\*.*?\*/", "", line.split(" = ", 1)[1]))
+        for line in entry.split("\n")[2:]
+        if " = " in line
+    ]
+    return sum(1 for op in opcodes if op and op.group(1) not in NOT_KERNELS)
+
+
+def median_call_s(fn: Callable, *args: object) -> float:
+    jitted = jax.jit(fn)
+    jax.block_until_ready(jitted(*args))
+    times = []
+    for _ in range(CALLS):
+        start = time.perf_counter()
+        jax.block_until_ready(jitted(*args))
+        times.append(time.perf_counter() - start)
+    return sorted(times)[CALLS // 2]
+
+
+def sort_chain(n: int) -> Callable:
+    def chain(x):
+        for _ in range(n):
+            x = jnp.sort(x * 1.0001 + 1.0)
+        return x
+
+    return chain
+
+
+def sort_loop(n: int) -> Callable:
+    return lambda x: jax.lax.fori_loop(0, n, lambda i, x: jnp.sort(x * 1.0001 + 1.0), x)
+
+
+def main() -> None:
+    x = jnp.arange(8.0)
+    short, long = (sort_chain(n) for n in CHAINS)
+    k_short, k_long = top_level_kernels(short, x), top_level_kernels(long, x)
+    per_kernel = (median_call_s(long, x) - median_call_s(short, x)) / (k_long - k_short)
+    loops = [median_call_s(sort_loop(n), x) for n in CHAINS]
+    per_iteration = (loops[1] - loops[0]) / (CHAINS[1] - CHAINS[0])
+    print(
+        f"top level: {CHAINS[0]} and {CHAINS[1]} sorts ({k_short} and {k_long} kernels): "
+        f"{per_kernel * 1e6:.2f} µs per kernel, the sort's own work included"
+    )
+    print(
+        f"in a fori_loop: {per_iteration * 1e6:.2f} µs per iteration (sort and its elementwise "
+        "step: the loop body is compiled into one function, no launch per kernel)"
+    )
+
+    params = EnvParams()
+    states, actions = batched_arenas(params, 256)
+    _, _, step_raw = full_step_fns(params, states, actions)
+    key = jax.random.PRNGKey(0)
+    crowd_keys = jax.random.split(key, 256)
+    vcrowd = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+
+    def crowd(keys, pos, vel, wp):
+        return vcrowd(keys, pos, vel, states.obstacle_pref_speed, wp, states.active, params)
+
+    pieces = {
+        "env step, 256 envs": (step_raw, (key, states)),
+        "social force, 256 envs": (
+            crowd,
+            (crowd_keys, states.obstacle_pos, states.obstacle_vel, states.waypoints),
+        ),
+    }
+    print()
+    print("| piece | top-level kernels | their launch cost | measured time | share |")
+    print("|---|---|---|---|---|")
+    for name, (fn, args) in pieces.items():
+        kernels = top_level_kernels(fn, *args)
+        measured = median_call_s(fn, *args)
+        launch = kernels * per_kernel
+        print(
+            f"| {name} | {kernels} | {launch * 1e3:.2f} ms | {measured * 1e3:.2f} ms | "
+            f"{launch / measured:.0%} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
