@@ -145,6 +145,18 @@ def scan_fns(params: EnvParams, states) -> tuple[Callable, Callable]:
     return jax.jit(one), jax.jit(many)
 
 
+def batched_crowd_step(params: EnvParams, states) -> tuple[Callable, tuple]:
+    """One social-force step of every env in the batch ``states``, one key each: ``(fn, args)``,
+    ``fn(*args)`` giving the new positions, velocities and waypoints."""
+    vcrowd = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+
+    def crowd(keys, pos, vel, wp):
+        return vcrowd(keys, pos, vel, states.obstacle_pref_speed, wp, states.active, params)
+
+    keys = jax.random.split(jax.random.PRNGKey(0), states.active.shape[0])
+    return crowd, (keys, states.obstacle_pos, states.obstacle_vel, states.waypoints)
+
+
 def crowd_fns(params: EnvParams, states, scene: int) -> dict[str, tuple[Callable, int]]:
     """The crowd step: name -> (call, env-steps per call)."""
     s = jax.tree.map(lambda x: x[scene], states)

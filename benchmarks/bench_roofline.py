@@ -151,9 +151,9 @@ def cost(fn: Callable, *args: object) -> dict[str, float]:
 
 def pieces() -> tuple[dict, dict, dict]:
     """name -> (fn, args, per-use count, note); plus the full plans and the train pieces."""
-    from bench_env import batched_arenas, full_step_fns, scan_fns
+    from bench_env import batched_arenas, batched_crowd_step, full_step_fns, scan_fns
 
-    from raytold_jax.env import EnvParams, crowd_step, reset
+    from raytold_jax.env import EnvParams, reset
     from raytold_jax.evaluate.cli import DEFAULT_CKPT
     from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
     from raytold_jax.planner.hypotheses import hypotheses_from_observation
@@ -167,12 +167,8 @@ def pieces() -> tuple[dict, dict, dict]:
     states, actions = batched_arenas(params_env, n_envs)
     _, _, step_raw = full_step_fns(params_env, states, actions)
     rays_one, _ = scan_fns(params_env, states)
-    vcrowd = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+    crowd, crowd_args = batched_crowd_step(params_env, states)
     key = jax.random.PRNGKey(0)
-    crowd_keys = jax.random.split(key, n_envs)
-
-    def crowd(keys, pos, vel, wp):
-        return vcrowd(keys, pos, vel, states.obstacle_pref_speed, wp, states.active, params_env)
 
     model, model_cfg = load_params(DEFAULT_CKPT)
     cfg = PlannerConfig(method="raytold", alpha=0.1)
@@ -211,7 +207,7 @@ def pieces() -> tuple[dict, dict, dict]:
         ),
         f"social force (`crowd_step`), {n_envs} envs": (
             crowd,
-            (crowd_keys, states.obstacle_pos, states.obstacle_vel, states.waypoints),
+            crowd_args,
             n_envs,
             "env-steps",
         ),

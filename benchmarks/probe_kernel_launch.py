@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import re
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,9 +27,10 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_env import batched_arenas, full_step_fns  # noqa: E402
+from bench_env import batched_arenas, batched_crowd_step, full_step_fns  # noqa: E402
+from common import median_seconds  # noqa: E402
 
-from raytold_jax.env import EnvParams, crowd_step  # noqa: E402
+from raytold_jax.env import EnvParams  # noqa: E402
 
 CHAINS = (64, 512)
 CALLS = 300
@@ -50,14 +50,11 @@ def top_level_kernels(fn: Callable, *args: object) -> int:
 
 
 def median_call_s(fn: Callable, *args: object) -> float:
+    """Median seconds of ``CALLS`` calls of ``jax.jit(fn)``, after one that compiles it."""
     jitted = jax.jit(fn)
-    jax.block_until_ready(jitted(*args))
-    times = []
-    for _ in range(CALLS):
-        start = time.perf_counter()
-        jax.block_until_ready(jitted(*args))
-        times.append(time.perf_counter() - start)
-    return sorted(times)[CALLS // 2]
+    call = lambda: jax.block_until_ready(jitted(*args))  # noqa: E731
+    call()
+    return median_seconds(call, CALLS)
 
 
 def sort_chain(n: int) -> Callable:
@@ -92,19 +89,9 @@ def main() -> None:
     params = EnvParams()
     states, actions = batched_arenas(params, 256)
     _, _, step_raw = full_step_fns(params, states, actions)
-    key = jax.random.PRNGKey(0)
-    crowd_keys = jax.random.split(key, 256)
-    vcrowd = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
-
-    def crowd(keys, pos, vel, wp):
-        return vcrowd(keys, pos, vel, states.obstacle_pref_speed, wp, states.active, params)
-
     pieces = {
-        "env step, 256 envs": (step_raw, (key, states)),
-        "social force, 256 envs": (
-            crowd,
-            (crowd_keys, states.obstacle_pos, states.obstacle_vel, states.waypoints),
-        ),
+        "env step, 256 envs": (step_raw, (jax.random.PRNGKey(0), states)),
+        "social force, 256 envs": batched_crowd_step(params, states),
     }
     print()
     print("| piece | top-level kernels | their launch cost | measured time | share |")

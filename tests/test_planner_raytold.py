@@ -23,7 +23,7 @@ from raytold_jax.told.normalize import normalize_observation
 from raytold_jax.train.config import preset
 
 PARAMS = EnvParams()
-MODEL_CFG = preset("smoke").told
+MODEL_CFG = preset("smoke").told  # the model of the `smoke_model_params` fixture (conftest.py)
 SMALL = dict(num_samples=64, horizon=10, iterations=2)
 
 
@@ -33,14 +33,9 @@ def scene():
     return obs, state
 
 
-@pytest.fixture(scope="module")
-def model_params(smoke_model_params):
-    return smoke_model_params  # MODEL_CFG's: the session's shared init
-
-
-def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params, helpers):
+def test_zero_value_alpha_zero_gives_the_baseline_action(scene, smoke_model_params, helpers):
     obs, _ = scene
-    zero = jax.tree.map(np.zeros_like, model_params)  # numpy: no program to compile
+    zero = jax.tree.map(np.zeros_like, smoke_model_params)  # numpy: no program to compile
     baseline = make_plan(PlannerConfig(**SMALL), PARAMS)
     value_only = make_plan(PlannerConfig(method="raytold", alpha=0.0, **SMALL), PARAMS, MODEL_CFG)
     state = init_plan_state(obs, PlannerConfig(**SMALL))
@@ -53,7 +48,7 @@ def test_zero_value_alpha_zero_gives_the_baseline_action(scene, model_params, he
 
     # A non-zero value function changes the choice (TD-MPC2 zero-initialises the value heads'
     # last layer, so perturb every weight to get one).
-    noisy = helpers.perturbed(model_params, scale=0.3, seed=5)
+    noisy = helpers.perturbed(smoke_model_params, scale=0.3, seed=5)
     a_random, _ = jax.jit(value_only)(noisy, state, jax.random.PRNGKey(0))
     a_base = jax.jit(baseline)(None, state, jax.random.PRNGKey(0))[0]
     assert not np.allclose(a_random, a_base)
@@ -166,38 +161,38 @@ def test_terminal_observation_has_the_training_layout(scene):
     np.testing.assert_allclose(features[:8], reference[:8], atol=1e-6)
 
 
-def test_raytold_plan_is_finite_on_nan_observations(scene, model_params):
+def test_raytold_plan_is_finite_on_nan_observations(scene, smoke_model_params):
     obs, _ = scene
     cfg = PlannerConfig(method="raytold", alpha=0.1, **SMALL)
     plan = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))
     state = init_plan_state(obs, cfg)
-    action, warm = plan(model_params, state, jax.random.PRNGKey(0))
+    action, warm = plan(smoke_model_params, state, jax.random.PRNGKey(0))
     assert np.all(np.isfinite(action))
     bad = warm.replace(obs=obs.at[20].set(jnp.nan))
-    action, after = plan(model_params, bad, jax.random.PRNGKey(1))
+    action, after = plan(smoke_model_params, bad, jax.random.PRNGKey(1))
     assert np.all(np.isfinite(action)) and action[1] == 0.0
     np.testing.assert_array_equal(after.mean, warm.mean)
 
 
 @pytest.mark.parametrize("method", ["policy", "latent"])
-def test_model_only_methods_run_and_vmap(scene, model_params, method):
+def test_model_only_methods_run_and_vmap(scene, smoke_model_params, method):
     obs, _ = scene
     cfg = PlannerConfig(method=method, alpha=0.1 if method == "latent" else 0.0, **SMALL)
     plan = make_plan(cfg, PARAMS, MODEL_CFG)
     states = init_plan_state(jnp.stack([obs, obs]), cfg)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    actions, new = jax.jit(jax.vmap(plan, in_axes=(None, 0, 0)))(model_params, states, keys)
+    actions, new = jax.jit(jax.vmap(plan, in_axes=(None, 0, 0)))(smoke_model_params, states, keys)
     assert actions.shape == (2, 2) and np.all(np.isfinite(actions))
     assert np.all(np.abs(actions) <= np.array([PARAMS.accel_max, PARAMS.steer_max]) + 1e-6)
 
 
-def test_raytold_refuses_parameters_that_do_not_fit_its_model_config(model_params):
+def test_raytold_refuses_parameters_that_do_not_fit_its_model_config(smoke_model_params):
     # Given the paper preset's config, the small test model is refused with a message that
     # names the mismatched layer, before any Dense layer fails.
     plan = make_plan(PlannerConfig(method="raytold", alpha=0.1, **SMALL), PARAMS, TOLDConfig())
     state = init_plan_state(jnp.zeros(186), PlannerConfig(**SMALL))
     with pytest.raises(ValueError, match=r"TOLD parameter .* has shape .*load_params"):
-        jax.eval_shape(plan, model_params, state, jax.random.PRNGKey(0))
+        jax.eval_shape(plan, smoke_model_params, state, jax.random.PRNGKey(0))
     with pytest.raises(TypeError, match="TOLDConfig"):
         make_plan(PlannerConfig(method="raytold", alpha=0.1), PARAMS, {"latent_dim": 128})
 
@@ -228,7 +223,7 @@ def test_policy_anchor_scores_u_pi_itself():
     [(256, 0.1, 7), (256, 1.0, 0), (10, 0.3, 6), (4, 0.0, 3), (1, 0.0, 0), (8, 0.9, 0)],
 )
 def test_anchors_fit_whatever_room_the_mean_leaves(
-    num_samples, alpha, anchors, scene, model_params
+    num_samples, alpha, anchors, scene, smoke_model_params
 ):
     """Every K and alpha in [0, 1] is a valid config: the noise-free anchors shrink to leave one
     noisy sample around the mean (none at alpha = 1), and the first floor(alpha K) samples stay
@@ -238,26 +233,26 @@ def test_anchors_fit_whatever_room_the_mean_leaves(
     assert cfg.num_policy_samples + anchors <= num_samples
     obs, _ = scene
     plan = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))
-    action, _ = plan(model_params, init_plan_state(obs, cfg), jax.random.PRNGKey(0))
+    action, _ = plan(smoke_model_params, init_plan_state(obs, cfg), jax.random.PRNGKey(0))
     assert np.all(np.isfinite(np.asarray(action)))
 
 
-def test_make_plan_finds_the_preset_of_its_parameters(scene, model_params):
+def test_make_plan_finds_the_preset_of_its_parameters(scene, smoke_model_params):
     """make_plan(cfg) alone (SPEC §2's signature) serves a preset's model: the config is the
     preset whose parameter shapes fit, and it plans exactly as with the config given."""
     obs, _ = scene
     cfg = PlannerConfig(method="raytold", alpha=0.25, **SMALL)
     state = init_plan_state(obs, cfg)
     key = jax.random.PRNGKey(3)
-    found = jax.jit(make_plan(cfg, PARAMS))(model_params, state, key)
-    given = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))(model_params, state, key)
+    found = jax.jit(make_plan(cfg, PARAMS))(smoke_model_params, state, key)
+    given = jax.jit(make_plan(cfg, PARAMS, MODEL_CFG))(smoke_model_params, state, key)
     np.testing.assert_array_equal(np.asarray(found[0]), np.asarray(given[0]))
     custom = dataclasses.replace(MODEL_CFG, hidden_dim=24)
     with pytest.raises(ValueError, match="fit none of the model presets"):
         jax.jit(make_plan(cfg, PARAMS))(init_params(jax.random.PRNGKey(0), custom), state, key)
 
 
-def test_a_nan_warm_start_restarts_from_zeros(scene, model_params):
+def test_a_nan_warm_start_restarts_from_zeros(scene, smoke_model_params):
     obs, _ = scene
     cfg = PlannerConfig(**SMALL)
     plan = jax.jit(make_plan(cfg, PARAMS))
