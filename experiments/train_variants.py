@@ -12,6 +12,7 @@
     python experiments/train_variants.py planner-view-q      # -> runs/variant_planner-view-q
     python experiments/train_variants.py sim-mixed-data-256  # -> runs/variant_sim-mixed-data-256
     python experiments/train_variants.py mean-symexp         # -> runs/variant_mean-symexp
+    python experiments/train_variants.py sim-mixed-mean-symexp  # -> runs/variant_<name>
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. ``--seed N``
 trains the same variant from another training seed (-> runs/variant_<name>_seedN). Compare the
@@ -143,6 +144,16 @@ def mean_symexp() -> TrainConfig:
     )
 
 
+def sim_mixed_mean_symexp() -> TrainConfig:
+    """``sim-mixed-data-256`` (the simulator regime's shipped recipe) with ``mean-symexp``'s
+    decoding: the planner-collected data holds both peaks of the return, crashes and goals, so
+    it is where symexp(sum_i p_i b_i) shrinks the value most."""
+    base = sim_mixed_data_256()
+    return dataclasses.replace(
+        base, told=dataclasses.replace(base.told, value_decoding="mean_of_symexp")
+    )
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -156,6 +167,7 @@ VARIANTS = {
     "planner-view-q": planner_view_q,
     "sim-mixed-data-256": sim_mixed_data_256,
     "mean-symexp": mean_symexp,
+    "sim-mixed-mean-symexp": sim_mixed_mean_symexp,
 }
 
 
