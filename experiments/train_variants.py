@@ -13,6 +13,7 @@
     python experiments/train_variants.py sim-mixed-data-256  # -> runs/variant_sim-mixed-data-256
     python experiments/train_variants.py mean-symexp         # -> runs/variant_mean-symexp
     python experiments/train_variants.py sim-mixed-mean-symexp  # -> runs/variant_<name>
+    python experiments/train_variants.py sim-planner-half       # -> runs/variant_<name>
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. ``--seed N``
 trains the same variant from another training seed (-> runs/variant_<name>_seedN). Compare the
@@ -154,6 +155,14 @@ def sim_mixed_mean_symexp() -> TrainConfig:
     )
 
 
+def sim_planner_half() -> TrainConfig:
+    """``sim-mixed-data-256`` with the hybrid planner driving 8 of the 16 envs instead of 4:
+    planner-collected data was the one change that helped in the simulator regime, so this
+    doubles it, keeping half the envs on the noisy policy so that the TD targets' bootstrap
+    actions pi(s') stay among actions the data holds."""
+    return dataclasses.replace(sim_mixed_data_256(), planner_envs=8)
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -168,6 +177,7 @@ VARIANTS = {
     "sim-mixed-data-256": sim_mixed_data_256,
     "mean-symexp": mean_symexp,
     "sim-mixed-mean-symexp": sim_mixed_mean_symexp,
+    "sim-planner-half": sim_planner_half,
 }
 
 
