@@ -9,12 +9,14 @@ the whole MPPI and RAY-TOLD plans and the cpu preset's train update) it reports:
     once, whatever its trip count, so the analysed program is lowered with every ``lax.scan``
     fully unrolled (the timed program is the ordinary one); the matmul share is counted from the
     jaxpr (``dot_general``: 2 x output size x contraction size, scans multiplied by length);
-  - the time measured, interleaved in one process with two ceilings measured the same way: a
-    large fp32 matmul (FLOP/s) and an elementwise exp/sqrt kernel (XLA flops + transcendentals
-    per second, in cache);
-  - the fraction of each ceiling reached, and the roofline bound: the time the piece would take
-    with its matmul FLOPs at the matmul ceiling and everything else at the elementwise ceiling.
-    The larger of the two terms is the ceiling that binds.
+  - the time measured, interleaved in one process with three ceilings measured the same way: a
+    large fp32 matmul (FLOP/s), an elementwise exp/sqrt kernel (transcendentals per second, in
+    cache) and a streaming multiply-add over arrays the size of the env step's (256, 60, 60)
+    intermediates (memory bandwidth: XLA's bytes accessed per second);
+  - the fraction of each ceiling reached, and the roofline bound: the larger of the compute time
+    (its FLOPs at the matmul ceiling plus its transcendentals at the exp/sqrt ceiling) and the
+    memory time (its bytes accessed at the bandwidth ceiling). The largest term names the
+    ceiling that binds.
 
 Also the compile times of the jitted plans (MPPI, RAY-TOLD) and of the train step, and the
 RAY-TOLD plan's time to first result in fresh child processes without and with a warm
@@ -65,6 +67,9 @@ HEADING = "## Roofline (make bench-roofline)"
 COMMAND = "make bench-roofline"
 MATMUL_NS = (512, 1024)  # the matmul ceiling: the faster of (N, N) @ (N, N) fp32
 ELEMENTWISE_N = 1 << 20  # the elementwise ceiling: exp and sqrt over 4 MiB of fp32
+STREAM_N = 1 << 20  # the bandwidth ceiling: 4 MiB in, 4 MiB out, as a (256, 60, 60) fp32 pass
+STEP_KERNELS_SHOWN = 8
+MEMORY_TERM_MAX_MATMUL_SHARE = 0.5  # pieces with more of their FLOPs in matmuls: no memory term
 BLOCK_S = 0.03  # target wall time of one timed block (calls per block are set from a warm call)
 GOAL_RATIO = 2.0  # RAY-TOLD plan / MPPI plan
 GOAL_PLAN_S = 10e-3
@@ -143,6 +148,40 @@ def cost(fn: Callable, *args: object) -> dict[str, float]:
         "bytes": float(analysis.get("bytes accessed", 0.0)),
         "dot_flops": dot_flops(jaxpr),
     }
+
+
+_DTYPE_BYTES = {"f32": 4, "s32": 4, "u32": 4, "pred": 1, "f64": 8, "s64": 8, "u64": 8, "u8": 1}
+_ARRAY = re.compile(r"\b(f32|s32|u32|pred|f64|s64|u64|u8)\[([0-9,]*)\]")
+_INSTRUCTION = re.compile(r"\s*(?:ROOT )?%(\S+) = (.+?) ([a-z][\w-]*)\((.*?)\)(?:, |$)")
+_NOT_KERNELS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast"}
+
+
+def _shape_bytes(shape: str) -> int:
+    return sum(
+        _DTYPE_BYTES[dtype] * math.prod(int(d) for d in dims.split(",") if d)
+        for dtype, dims in _ARRAY.findall(shape)
+    )
+
+
+def kernel_bytes(fn: Callable, *args: object) -> list[tuple[int, str, str]]:
+    """The top-level kernels of ``jax.jit(fn)``'s compiled program, largest first, as (bytes,
+    name, kind): each kernel's operands plus results, the per-kernel terms of XLA's "bytes
+    accessed" (a loop's body counts once)."""
+    text = jax.jit(fn).lower(*args).compile().as_text()
+    sizes: dict[str, int] = {}
+    kernels = []
+    for line in text[text.index("ENTRY") :].splitlines()[1:]:
+        found = _INSTRUCTION.match(line)
+        if not found:
+            continue
+        name, shape, op, operands = found.groups()
+        sizes[name] = _shape_bytes(shape)
+        if op in _NOT_KERNELS:
+            continue
+        moved = sizes[name] + sum(sizes.get(o[1:], 0) for o in re.findall(r"%[\w.\-]+", operands))
+        ynn = "YNNPACK " if "__ynn_fusion" in line else ""
+        kernels.append((moved, name, f"{ynn}{op} -> {shape.split('{')[0]}"))
+    return sorted(kernels, reverse=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -298,6 +337,8 @@ def ceilings() -> dict:
         lambda v: jnp.sqrt(jnp.exp(-v * v) + v),
         (x,),
     )
+    y = jax.random.uniform(jax.random.PRNGKey(3), (STREAM_N,), jnp.float32)
+    out[f"ceiling: streaming multiply-add, {STREAM_N} fp32"] = (lambda v: v * 1.5 + 0.5, (y,))
     return out
 
 
@@ -406,6 +447,9 @@ def main() -> None:
     for name, (fn, args) in raw.items():
         costs[name] = cost(fn, *args)
     jax.clear_caches()  # drop the unrolled programs: the timed ones are the ordinary ones
+    step_name = next(n for n in raw if n.startswith("env step"))
+    env_step_fn, env_step_args = raw[step_name]
+    step_kernels = kernel_bytes(env_step_fn, *env_step_args)
 
     print("timing ...", flush=True)
     for name, (fn, args) in raw.items():
@@ -416,7 +460,9 @@ def main() -> None:
 
     cache = None if quick else compile_cache_runs()
     peer, peer_source = pysf_rate()
-    body = render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats)
+    body = render(
+        costs, timed, uses, compiles, cache, peer, peer_source, info, repeats, step_kernels
+    )
     print(body)
     if quick:
         print("(--quick: BENCHMARKS.md not written)")
@@ -433,21 +479,34 @@ def _gflops(x: float) -> str:
     return f"{x / 1e9:.3g}"
 
 
-def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats) -> str:
+def render(
+    costs, timed, uses, compiles, cache, peer, peer_source, info, repeats, step_kernels
+) -> str:
     names = list(costs)
-    n_ceil = len(MATMUL_NS) + 1
-    mm_names, ew_name = names[: n_ceil - 1], names[n_ceil - 1]
+    mm_names = [n for n in names if n.startswith("ceiling: fp32 matmul")]
+    ew_name = next(n for n in names if n.startswith("ceiling: elementwise"))
+    bw_name = next(n for n in names if n.startswith("ceiling: streaming"))
     mm_rates = {n: costs[n]["flops"] / timed[n].median for n in mm_names}
     mm_peak = max(mm_rates.values())
     ew_c = costs[ew_name]
     tr_peak = ew_c["transcendentals"] / timed[ew_name].median
     ew_bw = ew_c["bytes"] / timed[ew_name].median
+    bw_peak = costs[bw_name]["bytes"] / timed[bw_name].median
     rows, bound, binds_of = [], {}, {}
-    for name in names[n_ceil:]:
+    for name in (n for n in names if not n.startswith("ceiling: ")):
         c, t = costs[name], timed[name].median
-        t_mm, t_tr = c["flops"] / mm_peak, c["transcendentals"] / tr_peak
-        bound[name] = t_mm + t_tr
-        binds = "matmul ceiling (FLOPs)" if t_mm >= t_tr else "exp/sqrt ceiling (transc.)"
+        terms = {
+            "matmul ceiling (FLOPs)": c["flops"] / mm_peak,
+            "exp/sqrt ceiling (transc.)": c["transcendentals"] / tr_peak,
+        }
+        compute = sum(terms.values())
+        # A matmul-heavy piece's bytes accessed count every dot's weights, which it re-reads
+        # from cache: they say little about its memory traffic, so only the others get a memory
+        # term (docs/roofline.md).
+        if c["dot_flops"] < MEMORY_TERM_MAX_MATMUL_SHARE * c["flops"]:
+            terms["bandwidth ceiling (bytes)"] = c["bytes"] / bw_peak
+        bound[name] = max(compute, terms.get("bandwidth ceiling (bytes)", 0.0))
+        binds = max(terms, key=terms.get)
         binds_of[name] = binds
         count, unit = uses[name]
         rows.append(
@@ -463,6 +522,7 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
                 f"{c['flops'] / t / mm_peak:.1%}",
                 f"{c['transcendentals'] / t / tr_peak:.1%}",
                 f"{c['bytes'] / t / 1e9:.3g}",
+                f"{c['bytes'] / t / bw_peak:.0%}",
                 fmt_ms(bound[name]),
                 f"{bound[name] / t:.0%}",
                 binds,
@@ -481,6 +541,7 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
             "of matmul ceiling",
             "of exp/sqrt ceiling",
             "GB/s accessed",
+            "of bandwidth ceiling",
             "roofline bound",
             "bound / time",
             "binds",
@@ -488,8 +549,11 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
         rows,
     )
 
+    def name_of(fragment: str) -> str:
+        return next(n for n in names if fragment in n)
+
     def t(fragment: str) -> float:
-        return timed[next(n for n in names if fragment in n)].median
+        return timed[name_of(fragment)].median
 
     def b(fragment: str) -> float:
         return bound[next(n for n in names if fragment in n)]
@@ -509,6 +573,25 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
     def verdict(ok: bool) -> str:
         return "**met**" if ok else "**not met**"
 
+    def within_bound(fragment: str, bound_rate: float, goal_rate: float) -> str:
+        """Where a per-env-step goal stands against the piece's roofline bound."""
+        name = name_of(fragment)
+        mb = costs[name]["bytes"] / 1e6
+        at_bound = f"{fmt_rate(bound_rate)} env-steps/s at this run's roofline bound"
+        if binds_of[name] == "bandwidth ceiling (bytes)" and bound_rate < goal_rate:
+            return (
+                f"{at_bound}, set by the bandwidth ceiling: the compiled step moves {mb:.3g} MB "
+                f"(XLA's bytes accessed) per 256 env-steps, and at {bw_peak / 1e9:.3g} GB/s that "
+                f"alone allows {bound_rate / goal_rate:.0%} of the goal; the step runs at "
+                f"{b(fragment) / t(fragment):.0%} of its bound. The goal needs fewer bytes per "
+                "step (fewer, larger fusions), not faster arithmetic"
+            )
+        return (
+            f"{at_bound}, set by the {binds_of[name]}; the step runs at "
+            f"{b(fragment) / t(fragment):.0%} of that speed"
+        )
+
+    step_bytes = c("env step")["bytes"]
     rt_b, mp_b = b("RAY-TOLD plan"), b("MPPI plan")
     rt_flops = c("RAY-TOLD plan")["flops"]
     goals = [
@@ -516,10 +599,10 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
         f"({rt / mp:.2f}x: {fmt_ms(rt)} against {fmt_ms(mp)}). At the ceilings the ratio is "
         f"{rt_b / mp_b:.1f}x ({fmt_ms(rt_b)} against {fmt_ms(mp_b)}): RAY-TOLD does "
         f"{rt_flops / c('MPPI plan')['flops']:.0f}x MPPI's FLOPs, "
-        f"{c('RAY-TOLD plan')['dot_flops'] / rt_flops:.0%} of them matmuls, so the matmul "
-        f"ceiling binds it; the measured ratio stays below the bound's only because MPPI runs "
-        f"at {mp_b / mp:.0%} of its roofline speed and RAY-TOLD at {rt_b / rt:.0%}. Figure "
-        f"left: "
+        f"{c('RAY-TOLD plan')['dot_flops'] / rt_flops:.0%} of them matmuls: the "
+        f"{binds_of[name_of('RAY-TOLD plan')]} binds RAY-TOLD, the "
+        f"{binds_of[name_of('MPPI plan')]} binds MPPI. MPPI runs at {mp_b / mp:.0%} of its "
+        f"roofline speed and RAY-TOLD at {rt_b / rt:.0%}. Figure left: "
         f"{rt / mp / GOAL_RATIO:.2f}x.",
         f"- RAY-TOLD plan ≤ {GOAL_PLAN_S * 1e3:.0f} ms: {verdict(rt <= GOAL_PLAN_S)} "
         f"({fmt_ms(rt)}). Its {rt_flops / 1e9:.2f} GFLOP alone take {fmt_ms(rt_flops / mm_peak)}"
@@ -533,10 +616,7 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
         "matmuls of at most 256 x 256 x 256, whose sizes the model sets: docs/roofline.md).",
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
         f"{verdict(step_rate >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} measured, under the "
-        f"load above; {fmt_rate(step_bound_rate)} at this run's roofline bound, set by the "
-        f"{binds_of[next(n for n in names if 'env step' in n)]}; the step runs at "
-        f"{b('env step') / t('env step'):.0%} of that speed, so the "
-        "gap is overhead (gathers, reductions, small fusions), not a ceiling).",
+        f"load above; {within_bound('env step', step_bound_rate, GOAL_STEP_RATE)}).",
     ]
     if peer:
         per_core = crowd_rate / cores / peer
@@ -545,14 +625,15 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
             f"{verdict(per_core >= GOAL_PEER_RATIO)} ({per_core:.0f}x: our {fmt_rate(crowd_rate)} "
             f"env-steps/s over {cores} cores against pysocialforce's {fmt_rate(peer)} on one, "
             f"{peer_source}, so measured under another load; at the roofline bound ours would "
-            f"be {crowd_bound_rate / cores / peer:.0f}x)."
+            f"be {crowd_bound_rate / cores / peer:.0f}x: "
+            f"{within_bound('social force', crowd_bound_rate, GOAL_PEER_RATIO * cores * peer)})."
         )
     compile_rows = [[name, f"{s:.1f} s"] for name, s in compiles.items()]
     lines = section_preamble(
         COMMAND,
         [
             f"Pinned XLA:CPU (`{os.environ.get('XLA_FLAGS', '')}`). Medians of {repeats} "
-            "repeats; every piece and both ceilings timed round-robin in one process, so the "
+            "repeats; every piece and the ceilings timed round-robin in one process, so the "
             "fractions are ratios under the same load. Model: the shipped `checkpoints/"
             f"raytold_cpu` (MLP {info['model_cfg'].hidden_dim}, latent "
             f"{info['model_cfg'].latent_dim}). FLOPs, transcendentals and bytes are XLA's cost "
@@ -563,15 +644,36 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
             + ", ".join(f"{n.split()[-1]} {_gflops(r)} GFLOP/s" for n, r in mm_rates.items())
             + f", the faster is the ceiling: **{_gflops(mm_peak)} GFLOP/s**; elementwise "
             f"sqrt(exp(-x²) + x) over {ELEMENTWISE_N} fp32: **{_gflops(tr_peak)} G "
-            f"transcendentals/s** ({ew_bw / 1e9:.3g} GB/s of bytes accessed).",
+            f"transcendentals/s** ({ew_bw / 1e9:.3g} GB/s of bytes accessed); streaming "
+            f"v * 1.5 + 0.5 over {STREAM_N} fp32 (4 MiB in and out, the size of a (256, 60, 60) "
+            f"intermediate): **{bw_peak / 1e9:.3g} GB/s** of bytes accessed.",
             "",
-            "'Roofline bound': the piece's FLOPs at the matmul ceiling (the CPU's FMA peak: an "
-            "upper bound for any arithmetic) plus its transcendentals at the exp/sqrt ceiling; "
-            "'binds' names the larger term, 'bound / time' is how close the piece runs to it. "
-            "'uses': calls per plan, or env-steps per call. 'GB/s accessed' is XLA's bytes "
-            "accessed (operands of every fusion, an upper count of memory traffic) over time.",
+            "'Roofline bound': the larger of the piece's compute time (its FLOPs at the matmul "
+            "ceiling, the CPU's FMA peak and so an upper bound for any arithmetic, plus its "
+            "transcendentals at the exp/sqrt ceiling) and its memory time (its bytes accessed at "
+            "the bandwidth ceiling; only for pieces with under "
+            f"{MEMORY_TERM_MAX_MATMUL_SHARE:.0%} of their FLOPs in matmuls, whose byte counts "
+            "are mostly weights re-read from cache); 'binds' names the largest term, "
+            "'bound / time' is how close the piece runs to it. 'uses': calls per plan, or "
+            "env-steps per call. "
+            "'GB/s accessed' is XLA's bytes accessed (operands and results of every fusion: what "
+            "the compiled program moves between its kernels, some of it from cache) over time.",
             "",
             table,
+            "",
+            "### Where the env step's bytes go",
+            "",
+            f"The compiled 256-env step has {len(step_kernels)} top-level kernels moving "
+            f"{sum(k[0] for k in step_kernels) / 1e6:.3g} MB in all (each kernel's operands and "
+            f"results; XLA's own total: {c('env step')['bytes'] / 1e6:.3g} MB). The largest:",
+            "",
+            markdown_table(
+                ["kernel", "op -> result", "MB moved", "share of the step's bytes"],
+                [
+                    [f"`{name}`", what, f"{moved / 1e6:.3g}", f"{moved / step_bytes:.0%}"]
+                    for moved, name, what in step_kernels[:STEP_KERNELS_SHOWN]
+                ],
+            ),
             "",
             "### Goals (issue 21)",
             "",
