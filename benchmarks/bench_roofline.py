@@ -150,8 +150,13 @@ def cost(fn: Callable, *args: object) -> dict[str, float]:
     }
 
 
-_DTYPE_BYTES = {"f32": 4, "s32": 4, "u32": 4, "pred": 1, "f64": 8, "s64": 8, "u64": 8, "u8": 1}
-_ARRAY = re.compile(r"\b(f32|s32|u32|pred|f64|s64|u64|u8)\[([0-9,]*)\]")
+_DTYPE_BYTES = {
+    **dict.fromkeys(("pred", "s8", "u8"), 1),
+    **dict.fromkeys(("bf16", "f16", "s16", "u16"), 2),
+    **dict.fromkeys(("f32", "s32", "u32"), 4),
+    **dict.fromkeys(("f64", "s64", "u64"), 8),
+}
+_ARRAY = re.compile(rf"\b({'|'.join(_DTYPE_BYTES)})\[([0-9,]*)\]")
 _INSTRUCTION = re.compile(r"\s*(?:ROOT )?%(\S+) = (.+?) ([a-z][\w-]*)\((.*?)\)(?:, |$)")
 _NOT_KERNELS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast"}
 
@@ -164,9 +169,10 @@ def _shape_bytes(shape: str) -> int:
 
 
 def kernel_bytes(fn: Callable, *args: object) -> list[tuple[int, str, str]]:
-    """The top-level kernels of ``jax.jit(fn)``'s compiled program, largest first, as (bytes,
-    name, kind): each kernel's operands plus results, the per-kernel terms of XLA's "bytes
-    accessed" (a loop's body counts once)."""
+    """The top-level kernels of ``jax.jit(fn)``'s compiled program, largest first, as (bytes
+    moved, HLO name, "op -> result shape"): bytes moved = the kernel's operands plus results,
+    the per-kernel terms of XLA's "bytes accessed". A ``while`` loop is one entry (its carried
+    state), however many kernels its body runs."""
     text = jax.jit(fn).lower(*args).compile().as_text()
     sizes: dict[str, int] = {}
     kernels = []
