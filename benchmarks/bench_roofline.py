@@ -511,8 +511,16 @@ def render(
         # term (docs/roofline.md).
         if c["dot_flops"] < MEMORY_TERM_MAX_MATMUL_SHARE * c["flops"]:
             terms["bandwidth ceiling (bytes)"] = c["bytes"] / bw_peak
-        bound[name] = max(compute, terms.get("bandwidth ceiling (bytes)", 0.0))
-        binds = max(terms, key=terms.get)
+        memory = terms.get("bandwidth ceiling (bytes)", 0.0)
+        bound[name] = max(compute, memory)
+        # The bound is compute or memory, whichever is longer; within compute, the larger term.
+        binds = (
+            "bandwidth ceiling (bytes)"
+            if memory > compute
+            else max(
+                ("matmul ceiling (FLOPs)", "exp/sqrt ceiling (transc.)"), key=terms.__getitem__
+            )
+        )
         binds_of[name] = binds
         count, unit = uses[name]
         rows.append(
@@ -657,9 +665,10 @@ def render(
             "'Roofline bound': the larger of the piece's compute time (its FLOPs at the matmul "
             "ceiling, the CPU's FMA peak and so an upper bound for any arithmetic, plus its "
             "transcendentals at the exp/sqrt ceiling) and its memory time (its bytes accessed at "
-            "the bandwidth ceiling; only for pieces with under "
-            f"{MEMORY_TERM_MAX_MATMUL_SHARE:.0%} of their FLOPs in matmuls, whose byte counts "
-            "are mostly weights re-read from cache); 'binds' names the largest term, "
+            "the bandwidth ceiling; left out for pieces with "
+            f"{MEMORY_TERM_MAX_MATMUL_SHARE:.0%} or more of their FLOPs in matmuls, whose byte "
+            "counts are mostly weights re-read from cache); 'binds' names the ceiling of the "
+            "longer of the two (within compute, of its larger term), "
             "'bound / time' is how close the piece runs to it. 'uses': calls per plan, or "
             "env-steps per call. "
             "'GB/s accessed' is XLA's bytes accessed (operands and results of every fusion: what "
