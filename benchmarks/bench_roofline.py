@@ -54,6 +54,8 @@ from common import (  # noqa: E402
     BENCHMARKS_MD,
     ROOT,
     compile_seconds,
+    entry_instructions,
+    entry_kernels,
     fmt_ms,
     fmt_rate,
     interleaved,
@@ -157,8 +159,6 @@ _DTYPE_BYTES = {
     **dict.fromkeys(("f64", "s64", "u64"), 8),
 }
 _ARRAY = re.compile(rf"\b({'|'.join(_DTYPE_BYTES)})\[([0-9,]*)\]")
-_INSTRUCTION = re.compile(r"\s*(?:ROOT )?%(\S+) = (.+?) ([a-z][\w-]*)\((.*?)\)(?:, |$)")
-_NOT_KERNELS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast"}
 
 
 def _shape_bytes(shape: str) -> int:
@@ -174,19 +174,15 @@ def kernel_bytes(fn: Callable, *args: object) -> list[tuple[int, str, str]]:
     the per-kernel terms of XLA's "bytes accessed". A ``while`` loop is one entry (its carried
     state), however many kernels its body runs."""
     text = jax.jit(fn).lower(*args).compile().as_text()
-    sizes: dict[str, int] = {}
-    kernels = []
-    for line in text[text.index("ENTRY") :].splitlines()[1:]:
-        found = _INSTRUCTION.match(line)
-        if not found:
-            continue
-        name, shape, op, operands = found.groups()
-        sizes[name] = _shape_bytes(shape)
-        if op in _NOT_KERNELS:
-            continue
-        moved = sizes[name] + sum(sizes.get(o[1:], 0) for o in re.findall(r"%[\w.\-]+", operands))
-        ynn = "YNNPACK " if "__ynn_fusion" in line else ""
-        kernels.append((moved, name, f"{ynn}{op} -> {shape.split('{')[0]}"))
+    sizes = {k.name: _shape_bytes(k.shape) for k in entry_instructions(text)}
+    kernels = [
+        (
+            sizes[k.name] + sum(sizes.get(o, 0) for o in k.operands),
+            k.name,
+            f"{'YNNPACK ' if k.ynn else ''}{k.op} -> {k.shape.split('{')[0]}",
+        )
+        for k in entry_kernels(text)
+    ]
     return sorted(kernels, reverse=True)
 
 

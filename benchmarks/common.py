@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
@@ -212,3 +213,39 @@ def quick_mode() -> bool:
     """True with ``--quick`` on the command line or ``BENCH_QUICK=1``: few repeats, no file write
     (for development on a busy machine)."""
     return "--quick" in sys.argv or os.environ.get("BENCH_QUICK") == "1"
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled programs: the kernels of an XLA:CPU program's entry computation
+
+_NOT_KERNELS = frozenset({"parameter", "constant", "get-tuple-element", "tuple", "bitcast"})
+_INSTRUCTION = re.compile(r"\s*(?:ROOT )?%(\S+) = (.+?) ([a-z][\w-]*)\((.*?)\)(?:, |$)")
+
+
+class Kernel(NamedTuple):
+    """One instruction of a compiled program's entry computation."""
+
+    name: str
+    op: str
+    shape: str  # the result's HLO shape, e.g. "f32[256,60,60]{2,1,0}"
+    operands: tuple[str, ...]  # the operands' instruction names
+    ynn: bool  # handed to YNNPACK (a ``__ynn_fusion``)
+
+
+def entry_instructions(hlo_text: str) -> list[Kernel]:
+    """Every instruction of the ENTRY computation of ``compiled.as_text()``, in order."""
+    entry = hlo_text[hlo_text.index("\nENTRY") :].split("\n}", 1)[0]
+    out = []
+    for line in entry.split("\n")[1:]:
+        found = _INSTRUCTION.match(re.sub(r"/\*.*?\*/", "", line))
+        if found:
+            name, shape, op, operands = found.groups()
+            names = tuple(o[1:] for o in re.findall(r"%[\w.\-]+", operands))
+            out.append(Kernel(name, op, shape, names, "__ynn_fusion" in line))
+    return out
+
+
+def entry_kernels(hlo_text: str) -> list[Kernel]:
+    """The kernels the entry computation launches: its instructions but parameters, constants,
+    tuples and bitcasts (a loop or call is one kernel, its body compiled into one function)."""
+    return [k for k in entry_instructions(hlo_text) if k.op not in _NOT_KERNELS]

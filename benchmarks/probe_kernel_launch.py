@@ -14,7 +14,6 @@ to their measured time. Medians of 300 calls, all in one process. Prints; writes
 
 from __future__ import annotations
 
-import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -28,25 +27,17 @@ import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_env import batched_arenas, batched_crowd_step, full_step_fns  # noqa: E402
-from common import median_seconds  # noqa: E402
+from common import entry_kernels, median_seconds  # noqa: E402
 
 from raytold_jax.env import EnvParams  # noqa: E402
 
 CHAINS = (64, 512)
 CALLS = 300
-NOT_KERNELS = frozenset({"parameter", "constant", "get-tuple-element", "tuple", "bitcast"})
 
 
 def top_level_kernels(fn: Callable, *args: object) -> int:
     """Kernels the entry computation of ``jax.jit(fn)``'s compiled program launches."""
-    text = jax.jit(fn).lower(*args).compile().as_text()
-    entry = text[text.index("\nENTRY") :].split("\n}", 1)[0]
-    opcodes = [
-        re.search(r"([a-z][a-z0-9-]*)\(", re.sub(r"/\*.*?\*/", "", line.split(" = ", 1)[1]))
-        for line in entry.split("\n")[2:]
-        if " = " in line
-    ]
-    return sum(1 for op in opcodes if op and op.group(1) not in NOT_KERNELS)
+    return len(entry_kernels(jax.jit(fn).lower(*args).compile().as_text()))
 
 
 def median_call_s(fn: Callable, *args: object) -> float:
