@@ -30,6 +30,7 @@ repeats, no child processes, prints only.
 from __future__ import annotations
 
 import contextlib
+import gzip
 import json
 import math
 import os
@@ -40,6 +41,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 from raytold_jax.reproducibility import pin_xla_cpu
 
@@ -70,7 +72,7 @@ COMMAND = "make bench-roofline"
 MATMUL_NS = (512, 1024)  # the matmul ceiling: the faster of (N, N) @ (N, N) fp32
 ELEMENTWISE_N = 1 << 20  # the elementwise ceiling: exp and sqrt over 4 MiB of fp32
 STREAM_N = 1 << 20  # the bandwidth ceiling: 4 MiB in, 4 MiB out, as a (256, 60, 60) fp32 pass
-STEP_KERNELS_SHOWN = 8
+STEP_KERNELS_SHOWN = 10
 MEMORY_TERM_MAX_MATMUL_SHARE = 0.5  # pieces with more of their FLOPs in matmuls: no memory term
 BLOCK_S = 0.03  # target wall time of one timed block (calls per block are set from a warm call)
 GOAL_RATIO = 2.0  # RAY-TOLD plan / MPPI plan
@@ -168,22 +170,80 @@ def _shape_bytes(shape: str) -> int:
     )
 
 
-def kernel_bytes(fn: Callable, *args: object) -> list[tuple[int, str, str]]:
-    """The top-level kernels of ``jax.jit(fn)``'s compiled program, largest first, as (bytes
-    moved, HLO name, "op -> result shape"): bytes moved = the kernel's operands plus results,
-    the per-kernel terms of XLA's "bytes accessed". A ``while`` loop is one entry (its carried
-    state), however many kernels its body runs."""
-    text = jax.jit(fn).lower(*args).compile().as_text()
+class KernelUse(NamedTuple):
+    """One top-level kernel of a compiled program: what it moves and how long it runs."""
+
+    name: str  # HLO instruction name, as the profiler names its events
+    what: str  # "op -> result shape", YNNPACK kernels marked
+    source: str  # the JAX operation it came from
+    bytes_moved: int  # operands plus results: its term of XLA's "bytes accessed"
+    seconds: float  # wall time per call, from the profiler (kernels may run concurrently)
+
+
+def _short_shape(shape: str) -> str:
+    """An HLO result shape without layouts; a tuple of more than two arrays (a loop's state)
+    shortened to its first two and its count."""
+    arrays = re.findall(r"\w+\[[0-9,]*\]", shape)
+    if shape.startswith("(") and len(arrays) > 2:
+        return f"({arrays[0]}, {arrays[1]}, … {len(arrays)} arrays)"
+    return re.sub(r"[{][^{}]*[}]", "", shape)
+
+
+def kernel_profile(fn: Callable, *args: object, calls: int = 20) -> list[KernelUse]:
+    """The top-level kernels of ``jax.jit(fn)``'s compiled program, longest first.
+
+    Bytes come from the compiled HLO (the kernel's operands and results); times from a
+    ``jax.profiler`` trace of ``calls`` warm calls, which times each kernel (thunk) of XLA:CPU's
+    runtime by its HLO name. A ``while`` loop is one entry (its body runs as one function)."""
+    jitted = jax.jit(fn)
+    text = jitted.lower(*args).compile().as_text()
+    jax.block_until_ready(jitted(*args))
+    with tempfile.TemporaryDirectory() as trace_dir:
+        with jax.profiler.trace(trace_dir):
+            for _ in range(calls):
+                jax.block_until_ready(jitted(*args))
+        trace = next(Path(trace_dir).rglob("*.trace.json.gz"))
+        events = json.loads(gzip.decompress(trace.read_bytes()))["traceEvents"]
+    busy: dict[str, float] = {}
+    for event in events:
+        if event.get("ph") == "X":  # complete events, durations in µs
+            busy[event["name"]] = busy.get(event["name"], 0.0) + event["dur"] * 1e-6
     sizes = {k.name: _shape_bytes(k.shape) for k in entry_instructions(text)}
     kernels = [
-        (
-            sizes[k.name] + sum(sizes.get(o, 0) for o in k.operands),
+        KernelUse(
             k.name,
-            f"{'YNNPACK ' if k.ynn else ''}{k.op} -> {k.shape.split('{')[0]}",
+            f"{'YNNPACK ' if k.ynn else ''}{k.op} -> {_short_shape(k.shape)}",
+            k.source,
+            sizes[k.name] + sum(sizes.get(o, 0) for o in k.operands),
+            busy.get(k.name, 0.0) / calls,
         )
         for k in entry_kernels(text)
     ]
-    return sorted(kernels, reverse=True)
+    return sorted(kernels, key=lambda k: (-k.seconds, -k.bytes_moved))
+
+
+def step_profile_text(
+    kernels: list[KernelUse], xla_bytes: float, step_s: float, bw_peak: float
+) -> str:
+    """The paragraph above the env step's kernel table: totals, and the YNNPACK kernels' share."""
+    total_s = sum(k.seconds for k in kernels)
+    total_b = sum(k.bytes_moved for k in kernels)
+    ynn = [k for k in kernels if k.what.startswith("YNNPACK")]
+    ynn_s = sum(k.seconds for k in ynn)
+    ynn_b = sum(k.bytes_moved for k in ynn)
+    return (
+        f"The compiled 256-env step launches {len(kernels)} top-level kernels moving "
+        f"{total_b / 1e6:.3g} MB in all (each kernel's operands and results; XLA's own total: "
+        f"{xla_bytes / 1e6:.3g} MB). A `jax.profiler` trace times each kernel by its HLO name: "
+        f"their times add up to {fmt_ms(total_s)} per call, against {fmt_ms(step_s)} measured "
+        "above (XLA:CPU runs independent kernels side by side on its thread pool, and between "
+        f"kernels it waits on their inputs). The {len(ynn)} kernels XLA:CPU hands to YNNPACK "
+        f"(its reductions, with whatever elementwise work it fuses into them) take "
+        f"{ynn_s / max(total_s, 1e-12):.0%} of the kernel time and move "
+        f"{ynn_b / max(total_b, 1):.0%} of the bytes. At the bandwidth ceiling "
+        f"({bw_peak / 1e9:.3g} GB/s) every kernel together would take "
+        f"{fmt_ms(total_b / bw_peak)}. The longest, with the JAX operation each came from:"
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -451,7 +511,7 @@ def main() -> None:
     jax.clear_caches()  # drop the unrolled programs: the timed ones are the ordinary ones
     step_name = next(n for n in raw if n.startswith("env step"))
     env_step_fn, env_step_args = raw[step_name]
-    step_kernels = kernel_bytes(env_step_fn, *env_step_args)
+    step_kernels = kernel_profile(env_step_fn, *env_step_args, calls=5 if quick else 20)
 
     print("timing ...", flush=True)
     for name, (fn, args) in raw.items():
@@ -601,7 +661,7 @@ def render(
             f"{b(fragment) / t(fragment):.0%} of that speed"
         )
 
-    step_bytes = c("env step")["bytes"]
+    kernel_time = sum(k.seconds for k in step_kernels) or 1.0
     rt_b, mp_b = b("RAY-TOLD plan"), b("MPPI plan")
     rt_flops = c("RAY-TOLD plan")["flops"]
     goals = [
@@ -672,17 +732,33 @@ def render(
             "",
             table,
             "",
-            "### Where the env step's bytes go",
+            "### Where the env step's time goes",
             "",
-            f"The compiled 256-env step has {len(step_kernels)} top-level kernels moving "
-            f"{sum(k[0] for k in step_kernels) / 1e6:.3g} MB in all (each kernel's operands and "
-            f"results; XLA's own total: {c('env step')['bytes'] / 1e6:.3g} MB). The largest:",
+            step_profile_text(step_kernels, c("env step")["bytes"], t("env step"), bw_peak),
             "",
             markdown_table(
-                ["kernel", "op -> result", "MB moved", "share of the step's bytes"],
                 [
-                    [f"`{name}`", what, f"{moved / 1e6:.3g}", f"{moved / step_bytes:.0%}"]
-                    for moved, name, what in step_kernels[:STEP_KERNELS_SHOWN]
+                    "kernel",
+                    "from",
+                    "op -> result",
+                    "time per call",
+                    "share of kernel time",
+                    "MB moved",
+                    "GB/s",
+                    "of bandwidth ceiling",
+                ],
+                [
+                    [
+                        f"`{k.name}`",
+                        f"`{k.source}`" if k.source else "",
+                        k.what,
+                        fmt_ms(k.seconds),
+                        f"{k.seconds / kernel_time:.0%}",
+                        f"{k.bytes_moved / 1e6:.3g}",
+                        f"{k.bytes_moved / k.seconds / 1e9:.3g}" if k.seconds else "",
+                        f"{k.bytes_moved / k.seconds / bw_peak:.0%}" if k.seconds else "",
+                    ]
+                    for k in step_kernels[:STEP_KERNELS_SHOWN]
                 ],
             ),
             "",

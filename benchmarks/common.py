@@ -219,6 +219,7 @@ def quick_mode() -> bool:
 # Compiled programs: the kernels of an XLA:CPU program's entry computation
 
 _NOT_KERNELS = frozenset({"parameter", "constant", "get-tuple-element", "tuple", "bitcast"})
+_OP_NAME = re.compile(r'op_name="([^"]*)"')
 _INSTRUCTION = re.compile(r"\s*(?:ROOT )?%(\S+) = (.+?) ([a-z][\w-]*)\((.*?)\)(?:, |$)")
 
 
@@ -230,6 +231,7 @@ class Kernel(NamedTuple):
     shape: str  # the result's HLO shape, e.g. "f32[256,60,60]{2,1,0}"
     operands: tuple[str, ...]  # the operands' instruction names
     ynn: bool  # handed to YNNPACK (a ``__ynn_fusion``)
+    source: str  # the JAX operation it came from (its ``op_name`` past the outer jit), or ""
 
 
 def entry_instructions(hlo_text: str) -> list[Kernel]:
@@ -241,7 +243,9 @@ def entry_instructions(hlo_text: str) -> list[Kernel]:
         if found:
             name, shape, op, operands = found.groups()
             names = tuple(o[1:] for o in re.findall(r"%[\w.\-]+", operands))
-            out.append(Kernel(name, op, shape, names, "__ynn_fusion" in line))
+            source = _OP_NAME.search(line)
+            origin = source.group(1).split("/", 1)[-1] if source else ""
+            out.append(Kernel(name, op, shape, names, "__ynn_fusion" in line, origin))
     return out
 
 
