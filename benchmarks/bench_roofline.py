@@ -175,6 +175,7 @@ class KernelUse(NamedTuple):
 
     name: str  # HLO instruction name, as the profiler names its events
     what: str  # "op -> result shape", YNNPACK kernels marked
+    ynn: bool  # handed to YNNPACK
     source: str  # the JAX operation it came from
     bytes_moved: int  # operands plus results: its term of XLA's "bytes accessed"
     seconds: float  # wall time per call, from the profiler (kernels may run concurrently)
@@ -213,6 +214,7 @@ def kernel_profile(fn: Callable, *args: object, calls: int = 20) -> list[KernelU
         KernelUse(
             k.name,
             f"{'YNNPACK ' if k.ynn else ''}{k.op} -> {_short_shape(k.shape)}",
+            k.ynn,
             k.source,
             sizes[k.name] + sum(sizes.get(o, 0) for o in k.operands),
             busy.get(k.name, 0.0) / calls,
@@ -228,7 +230,7 @@ def step_profile_text(
     """The paragraph above the env step's kernel table: totals, and the YNNPACK kernels' share."""
     total_s = sum(k.seconds for k in kernels)
     total_b = sum(k.bytes_moved for k in kernels)
-    ynn = [k for k in kernels if k.what.startswith("YNNPACK")]
+    ynn = [k for k in kernels if k.ynn]
     ynn_s = sum(k.seconds for k in ynn)
     ynn_b = sum(k.bytes_moved for k in ynn)
     return (
