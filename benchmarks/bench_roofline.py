@@ -225,10 +225,10 @@ def kernel_profile(fn: Callable, *args: object, calls: int = 20) -> list[KernelU
 
 
 def step_profile_text(
-    kernels: list[KernelUse], xla_bytes: float, step_s: float, bw_peak: float
+    kernels: list[KernelUse], total_s: float, xla_bytes: float, step_s: float, bw_peak: float
 ) -> str:
-    """The paragraph above the env step's kernel table: totals, and the YNNPACK kernels' share."""
-    total_s = sum(k.seconds for k in kernels)
+    """The paragraph above the env step's kernel table: totals, and the YNNPACK kernels' share
+    (``total_s``: the kernels' summed time per call)."""
     total_b = sum(k.bytes_moved for k in kernels)
     ynn = [k for k in kernels if k.ynn]
     ynn_s = sum(k.seconds for k in ynn)
@@ -241,7 +241,7 @@ def step_profile_text(
         "above (XLA:CPU runs independent kernels side by side on its thread pool, and between "
         f"kernels it waits on their inputs). The {len(ynn)} kernels XLA:CPU hands to YNNPACK "
         f"(its reductions, with whatever elementwise work it fuses into them) take "
-        f"{ynn_s / max(total_s, 1e-12):.0%} of the kernel time and move "
+        f"{ynn_s / total_s:.0%} of the kernel time and move "
         f"{ynn_b / max(total_b, 1):.0%} of the bytes. At the bandwidth ceiling "
         f"({bw_peak / 1e9:.3g} GB/s) every kernel together would take "
         f"{fmt_ms(total_b / bw_peak)}. The longest, with the JAX operation each came from:"
@@ -628,10 +628,10 @@ def render(
         return timed[name_of(fragment)].median
 
     def b(fragment: str) -> float:
-        return bound[next(n for n in names if fragment in n)]
+        return bound[name_of(fragment)]
 
     def c(fragment: str) -> dict:
-        return costs[next(n for n in names if fragment in n)]
+        return costs[name_of(fragment)]
 
     rt, mp = t("RAY-TOLD plan"), t("MPPI plan")
     value_c, value_t = c("fused value pass"), t("fused value pass")
@@ -663,7 +663,7 @@ def render(
             f"{b(fragment) / t(fragment):.0%} of that speed"
         )
 
-    kernel_time = sum(k.seconds for k in step_kernels) or 1.0
+    kernel_time = max(sum(k.seconds for k in step_kernels), 1e-12)
     rt_b, mp_b = b("RAY-TOLD plan"), b("MPPI plan")
     rt_flops = c("RAY-TOLD plan")["flops"]
     goals = [
@@ -736,7 +736,9 @@ def render(
             "",
             "### Where the env step's time goes",
             "",
-            step_profile_text(step_kernels, c("env step")["bytes"], t("env step"), bw_peak),
+            step_profile_text(
+                step_kernels, kernel_time, c("env step")["bytes"], t("env step"), bw_peak
+            ),
             "",
             markdown_table(
                 [
