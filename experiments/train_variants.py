@@ -14,6 +14,7 @@
     python experiments/train_variants.py mean-symexp         # -> runs/variant_mean-symexp
     python experiments/train_variants.py sim-mixed-mean-symexp  # -> runs/variant_<name>
     python experiments/train_variants.py sim-planner-half       # -> runs/variant_<name>
+    python experiments/train_variants.py sim-planner-three-quarters  # -> runs/variant_<name>
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. ``--seed N``
 trains the same variant from another training seed (-> runs/variant_<name>_seedN). Compare the
@@ -163,6 +164,14 @@ def sim_planner_half() -> TrainConfig:
     return dataclasses.replace(sim_mixed_data_256(), planner_envs=8)
 
 
+def sim_planner_three_quarters() -> TrainConfig:
+    """``sim-planner-half`` with the hybrid planner driving 12 of the 16 envs: going from a
+    quarter to a half of planner-collected data raised the recipe's three ``large`` seeds from
+    +1.3 to +1.8 points over MPPI, so this takes the next step while 4 envs stay on the noisy
+    policy (the bootstrap actions pi(s') of the TD targets stay among actions the data holds)."""
+    return dataclasses.replace(sim_mixed_data_256(), planner_envs=12)
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -178,6 +187,7 @@ VARIANTS = {
     "mean-symexp": mean_symexp,
     "sim-mixed-mean-symexp": sim_mixed_mean_symexp,
     "sim-planner-half": sim_planner_half,
+    "sim-planner-three-quarters": sim_planner_three_quarters,
 }
 
 
