@@ -183,6 +183,38 @@ def test_table_matches_json(tmp_path):
     assert render_table(results) in table
 
 
+def test_table_borrows_the_reference_baseline(tmp_path):
+    """A folder with one method's row (a fresh `make eval`) is paired with the reference
+    folder's MPPI row, and the table names where that row came from; a folder with its own
+    MPPI row ignores the reference."""
+    base = hand_made_episodes()
+    better = {**base, "outcome": np.array(["success"] * 4 + ["collision"])}
+
+    def row(folder, name, episodes):
+        folder.mkdir(exist_ok=True)
+        data = {
+            "method": name,
+            "label": name,
+            "metrics": summarize(episodes),
+            "episodes": {k: np.asarray(v).tolist() for k, v in episodes.items()},
+            "provenance": provenance("simulator"),
+        }
+        (folder / f"{name}.json").write_text(json.dumps(data))
+
+    reference, fresh = tmp_path / "committed", tmp_path / "fresh"
+    row(reference, "mppi", base)
+    row(fresh, "raytold_a0.1", better)
+    alone = write_table(fresh).read_text()
+    assert "+100.00%" not in alone and "reference row" not in alone
+    table = write_table(fresh, reference).read_text()
+    assert "| raytold_a0.1 | 80.0% [38, 96] | +100.00%" in table
+    assert f"`{reference / 'mppi'}.json`" in table
+    assert not (fresh / "mppi.json").exists()
+    row(fresh, "mppi", better)  # its own baseline now: the reference is not used
+    own = write_table(fresh, reference).read_text()
+    assert "reference row" not in own and "| raytold_a0.1 | 80.0% [38, 96] | +0.00%" in own
+
+
 def test_calibration_seeds_refuse_the_suites():
     assert calibration_seeds("100000:100003") == [100000, 100001, 100002]
     for suite_range in ("0:100", "1000:2000", "99999:100001"):

@@ -131,10 +131,15 @@ def plan_latency(method: Method, env_params: EnvParams, repeats: int = 20) -> fl
 
 
 def evaluate(
-    method: Method, seeds: list[int], out_dir: Path, env_params: EnvParams | None = None
+    method: Method,
+    seeds: list[int],
+    out_dir: Path,
+    env_params: EnvParams | None = None,
+    reference: Path | None = None,
 ) -> dict[str, Any]:
     """Run (over every device of every process), summarise, save ``out_dir/<name>.json`` and
-    regenerate ``out_dir/table.md`` (process 0 writes them)."""
+    regenerate ``out_dir/table.md`` (process 0 writes them); without an MPPI row in ``out_dir``
+    the table pairs the method with ``reference``'s (``table.write_table``)."""
     env_params = env_params or EnvParams()
     episodes = run_episodes_everywhere(
         method.plan,
@@ -163,7 +168,7 @@ def evaluate(
     if is_main_process():
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1))
-        write_table(out_dir)
+        write_table(out_dir, reference)
     return result
 
 
@@ -247,7 +252,9 @@ def main(argv: list[str] | None = None) -> None:
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
     folder = results_folder(args.results, args.suite, args.seeds, args.perception)
-    result = evaluate(method, seeds, folder)
+    # A fresh `make eval` of one method is compared with the committed MPPI row of its suite.
+    reference = results_folder(COMMITTED_RESULTS, args.suite, args.seeds, args.perception)
+    result = evaluate(method, seeds, folder, reference=reference)
     if not is_main_process():
         return
     m = result["metrics"]

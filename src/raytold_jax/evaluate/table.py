@@ -132,15 +132,30 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
     return header + "\n".join(rows) + "\n" + note + ("\n" if records else "")
 
 
-def write_table(folder: str | Path) -> Path:
-    """Regenerate ``folder/table.md`` from the JSON results in ``folder``."""
+def write_table(folder: str | Path, reference: str | Path | None = None) -> Path:
+    """Regenerate ``folder/table.md`` from the JSON results in ``folder``.
+
+    ``reference``: a folder whose MPPI row stands in as the baseline when ``folder`` has none
+    (``make eval`` of one method pairs it with the committed MPPI row of its suite and regime);
+    the table says which file the baseline row came from. It is paired like any other row:
+    only where the provenance records match.
+    """
     folder = Path(folder)
     results = load_results(folder)
+    borrowed = ""
+    if BASELINE not in results and reference is not None:
+        baseline = load_results(reference).get(BASELINE)
+        if baseline is not None:
+            results = {BASELINE: baseline, **results}
+            borrowed = (
+                f"\nThe MPPI row is the reference row in `{Path(reference) / BASELINE}.json`, "
+                "not a run made into this folder.\n"
+            )
     out = folder / "table.md"
     regimes = {
         data["provenance"]["perception"] for data in results.values() if data.get("provenance")
     }
     regime = f" ({', '.join(sorted(regimes))} perception)" if regimes else ""
     title = f"# Results: {folder.name}{regime}\n\n"
-    out.write_text(title + render_table(results))
+    out.write_text(title + render_table(results) + borrowed)
     return out

@@ -24,7 +24,9 @@ VALUE_HEADS = ("mean", "min")
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """MPPI / RAY-TOLD settings. Defaults are the paper's (Table I) plus the choices SPEC leaves
-    open, each with its reason.
+    open, each with its reason. The perception regime is the one exception: it defaults to
+    "lidar", the regime that needs nothing but the observation; ``paper_config()`` gives the
+    paper's "simulator" regime, as ``make eval`` does.
 
     Attributes:
       perception: where the physics rollouts' obstacles come from (SPEC §2): "simulator" (the
