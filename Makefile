@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 PRESET ?= cpu
 RUN_DIR ?= runs/$(PRESET)
 METHOD ?= raytold
-ALPHA ?= 0.1
+ALPHA ?=
 SUITE ?= paper
 PERCEPTION ?= simulator
 SEEDS ?=
@@ -56,7 +56,7 @@ train: $(STAMP)
 	$(PY) -m raytold_jax.train --preset $(PRESET) --run-dir $(RUN_DIR)
 
 eval: $(STAMP)
-	$(PY) -m raytold_jax.evaluate --method $(METHOD) --alpha $(ALPHA) --suite $(SUITE) \
+	$(PY) -m raytold_jax.evaluate --method $(METHOD) $(if $(ALPHA),--alpha $(ALPHA)) --suite $(SUITE) \
 		--perception $(PERCEPTION) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT))
 
 reproduce table: $(STAMP)

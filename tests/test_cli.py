@@ -6,7 +6,13 @@ from pathlib import Path
 
 import pytest
 
-from raytold_jax.evaluate.cli import COMMITTED_RESULTS, DEFAULT_RESULTS, main, results_folder
+from raytold_jax.evaluate.cli import (
+    COMMITTED_RESULTS,
+    DEFAULT_RESULTS,
+    default_alpha,
+    main,
+    results_folder,
+)
 
 
 @pytest.mark.parametrize(
@@ -36,3 +42,12 @@ def test_make_eval_never_writes_the_committed_results():
     assert results_folder("results", "large", "5000:5100", "lidar") == Path(
         "results/lidar/seeds_5000-5100"
     )
+
+
+def test_default_alpha_is_the_regimes_shipped_one():
+    # The simulator regime's alpha was chosen on calibration seeds (docs/raytold_attempts.md,
+    # sixteenth round); the ablation rows of Table II keep the paper's 0.1.
+    assert default_alpha("raytold", "simulator") == 0.2
+    assert default_alpha("raytold", "lidar") == 0.1
+    assert default_alpha("seeded", "simulator") == 0.1
+    assert default_alpha("latent", "simulator") == 0.1

@@ -27,10 +27,22 @@ from raytold_jax.reproducibility import pin_xla_cpu, provenance
 DEFAULT_CKPTS = {"simulator": "checkpoints/raytold_cpu_sim", "lidar": "checkpoints/raytold_cpu"}
 # The headline regime's model; the benchmarks time it (both models share one architecture).
 DEFAULT_CKPT = DEFAULT_CKPTS["simulator"]
+# Each regime's RAY-TOLD mixture ratio, `--alpha`'s default for `--method raytold`: in the
+# paper's regime chosen on calibration seeds 100 200-100 999 (sixteenth round of
+# docs/raytold_attempts.md: 0.2 won 29 / 20 against 0.1); the paper's 0.1 elsewhere, which is
+# also the default alpha of the other methods that take one (the Table II ablation rows).
+SHIPPED_ALPHA = {"simulator": 0.2, "lidar": 0.1}
+OTHER_ALPHA = 0.1
 # `make eval` writes here; the committed reference rows live under results/ and only
 # `make reproduce` (or an explicit --results) writes there.
 DEFAULT_RESULTS = "runs/eval"
 COMMITTED_RESULTS = "results"
+
+
+def default_alpha(method: str, perception: str) -> float:
+    """``--alpha``'s default: the regime's shipped ratio for RAY-TOLD, ``OTHER_ALPHA`` for the
+    other methods (the Table II ablation rows)."""
+    return SHIPPED_ALPHA[perception] if method == "raytold" else OTHER_ALPHA
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,7 +205,12 @@ def main(argv: list[str] | None = None) -> None:
         "(default raytold)",
     )
     parser.add_argument(
-        "--alpha", type=float, default=0.1, help="mixture ratio in [0, 1] (default 0.1)"
+        "--alpha",
+        type=float,
+        default=None,
+        help="mixture ratio in [0, 1] (default: for raytold the regime's shipped ratio, "
+        + ", ".join(f"{k}: {v:g}" for k, v in SHIPPED_ALPHA.items())
+        + f"; {OTHER_ALPHA:g} for the other methods)",
     )
     parser.add_argument(
         "--suite",
@@ -240,6 +257,8 @@ def main(argv: list[str] | None = None) -> None:
         initialize_from_env()
     except ValueError as err:
         parser.error(str(err))
+    if args.alpha is None:
+        args.alpha = default_alpha(args.method, args.perception)
     try:
         seeds = parse_seeds(args.suite, args.seeds)
         method = build_method(
