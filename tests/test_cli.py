@@ -9,6 +9,7 @@ import pytest
 from raytold_jax.evaluate.cli import (
     COMMITTED_RESULTS,
     DEFAULT_RESULTS,
+    build_method,
     default_alpha,
     main,
     results_folder,
@@ -51,3 +52,5 @@ def test_default_alpha_is_the_regimes_shipped_one():
     assert default_alpha("raytold", "lidar") == 0.1
     assert default_alpha("seeded", "simulator") == 0.1
     assert default_alpha("latent", "simulator") == 0.1
+    assert build_method("raytold").config.alpha == 0.2
+    assert build_method("raytold", perception="lidar").name == "raytold_a0.1"

@@ -66,14 +66,15 @@ METHOD_CHOICES = ("mppi", "raytold", "seeded", "policy", "latent")
 
 def build_method(
     method: str,
-    alpha: float = 0.1,
+    alpha: float | None = None,
     ckpt: str | None = None,
     env_params: EnvParams | None = None,
     value_scale: float = 1.0,
     perception: str = "simulator",
 ) -> Method:
     """In the ``perception`` regime (SPEC §2; default the paper's ``simulator``): ``mppi`` (no
-    model), ``raytold`` with mixture ratio ``alpha``, ``seeded`` (the ablation of
+    model), ``raytold`` with mixture ratio ``alpha`` (default ``default_alpha``: the regime's
+    shipped one), ``seeded`` (the ablation of
     RAY-TOLD without its terminal value: MPPI whose first floor(alpha K) samples are drawn around
     u^pi), ``policy`` (the policy prior alone) or ``latent`` (TD-MPC2-style MPPI in latent
     space), all but the first with the model at ``ckpt`` (default: the regime's shipped one,
@@ -83,6 +84,8 @@ def build_method(
     env_params = env_params or EnvParams()
     if method not in METHOD_CHOICES:
         raise ValueError(f"unknown method {method!r}; choose one of {METHOD_CHOICES}")
+    if alpha is None:
+        alpha = default_alpha(method, perception)
     if value_scale != 1.0 and method != "raytold":
         raise ValueError(
             f"value_scale changes RAY-TOLD's terminal value only; method {method!r} has none"
@@ -257,8 +260,6 @@ def main(argv: list[str] | None = None) -> None:
         initialize_from_env()
     except ValueError as err:
         parser.error(str(err))
-    if args.alpha is None:
-        args.alpha = default_alpha(args.method, args.perception)
     try:
         seeds = parse_seeds(args.suite, args.seeds)
         method = build_method(
