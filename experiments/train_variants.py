@@ -169,7 +169,7 @@ def sim_planner_three_quarters() -> TrainConfig:
     quarter to a half of planner-collected data raised the recipe's three ``large`` seeds from
     +1.3 to +1.8 points over MPPI, so this takes the next step while 4 envs stay on the noisy
     policy (the bootstrap actions pi(s') of the TD targets stay among actions the data holds)."""
-    return dataclasses.replace(sim_mixed_data_256(), planner_envs=12)
+    return dataclasses.replace(sim_planner_half(), planner_envs=12)
 
 
 VARIANTS = {

@@ -152,21 +152,25 @@ def test_training_seed_spread_script_pairs_rows_by_scenario(tmp_path):
         module.main(["--baseline", base, "--rows", one, "--out", str(out)])
 
 
+def write_result(folder: Path, name: str, episodes: dict, label: str | None = None) -> None:
+    """``folder/<name>.json`` as ``evaluate`` writes it, with this machine's record (so that
+    every row written here pairs with every other)."""
+    folder.mkdir(exist_ok=True)
+    data = {
+        "method": name,
+        "label": label or name,
+        "metrics": summarize(episodes),
+        "episodes": {k: np.asarray(v).tolist() for k, v in episodes.items()},
+        "provenance": provenance("simulator"),
+    }
+    (folder / f"{name}.json").write_text(json.dumps(data))
+
+
 def test_table_matches_json(tmp_path):
     base = hand_made_episodes()
     better = {**base, "outcome": np.array(["success"] * 4 + ["collision"])}
-    for name, label, episodes in (
-        ("mppi", "MPPI (Baseline)", base),
-        ("raytold_a0.1", "RAY-TOLD (α=0.1)", better),
-    ):
-        data = {
-            "method": name,
-            "label": label,
-            "metrics": summarize(episodes),
-            "episodes": {k: np.asarray(v).tolist() for k, v in episodes.items()},
-            "provenance": provenance("simulator"),  # the same record: the rows pair
-        }
-        (tmp_path / f"{name}.json").write_text(json.dumps(data))
+    write_result(tmp_path, "mppi", base, "MPPI (Baseline)")
+    write_result(tmp_path, "raytold_a0.1", better, "RAY-TOLD (α=0.1)")
     table = write_table(tmp_path).read_text()
     results = load_results(tmp_path)
     assert list(results) == ["mppi", "raytold_a0.1"]
@@ -190,27 +194,16 @@ def test_table_borrows_the_reference_baseline(tmp_path):
     base = hand_made_episodes()
     better = {**base, "outcome": np.array(["success"] * 4 + ["collision"])}
 
-    def row(folder, name, episodes):
-        folder.mkdir(exist_ok=True)
-        data = {
-            "method": name,
-            "label": name,
-            "metrics": summarize(episodes),
-            "episodes": {k: np.asarray(v).tolist() for k, v in episodes.items()},
-            "provenance": provenance("simulator"),
-        }
-        (folder / f"{name}.json").write_text(json.dumps(data))
-
     reference, fresh = tmp_path / "committed", tmp_path / "fresh"
-    row(reference, "mppi", base)
-    row(fresh, "raytold_a0.1", better)
+    write_result(reference, "mppi", base)
+    write_result(fresh, "raytold_a0.1", better)
     alone = write_table(fresh).read_text()
     assert "+100.00%" not in alone and "reference row" not in alone
     table = write_table(fresh, reference).read_text()
     assert "| raytold_a0.1 | 80.0% [38, 96] | +100.00%" in table
     assert f"`{reference / 'mppi'}.json`" in table
     assert not (fresh / "mppi.json").exists()
-    row(fresh, "mppi", better)  # its own baseline now: the reference is not used
+    write_result(fresh, "mppi", better)  # its own baseline now: the reference is not used
     own = write_table(fresh, reference).read_text()
     assert "reference row" not in own and "| raytold_a0.1 | 80.0% [38, 96] | +0.00%" in own
 
