@@ -15,6 +15,7 @@
     python experiments/train_variants.py sim-mixed-mean-symexp  # -> runs/variant_<name>
     python experiments/train_variants.py sim-planner-half       # -> runs/variant_<name>
     python experiments/train_variants.py sim-planner-three-quarters  # -> runs/variant_<name>
+    python experiments/train_variants.py sim-planner-half-five-heads  # -> runs/variant_<name>
 
 Each is the ``cpu`` preset with one change; the run resumes like ``make train``. ``--seed N``
 trains the same variant from another training seed (-> runs/variant_<name>_seedN). Compare the
@@ -172,6 +173,15 @@ def sim_planner_three_quarters() -> TrainConfig:
     return dataclasses.replace(sim_planner_half(), planner_envs=12)
 
 
+def sim_planner_half_five_heads() -> TrainConfig:
+    """``sim-planner-half`` with 5 Q heads, Table I's ensemble, instead of the ``cpu`` preset's 2:
+    with 2 heads, the min over "2 random heads" of each TD target is always the min of both
+    (pessimism compounding through the targets), and the planner's Phi, the mean of all heads,
+    averages only two."""
+    base = sim_planner_half()
+    return dataclasses.replace(base, told=dataclasses.replace(base.told, num_q=5))
+
+
 VARIANTS = {
     "small": small,
     "planner-data": planner_data,
@@ -188,6 +198,7 @@ VARIANTS = {
     "sim-mixed-mean-symexp": sim_mixed_mean_symexp,
     "sim-planner-half": sim_planner_half,
     "sim-planner-three-quarters": sim_planner_three_quarters,
+    "sim-planner-half-five-heads": sim_planner_half_five_heads,
 }
 
 
