@@ -48,6 +48,11 @@ def _with_width(base: TrainConfig, hidden: int, encoder: int | None = None) -> T
     return dataclasses.replace(base, told=told)
 
 
+def _with_model(base: TrainConfig, **changes: object) -> TrainConfig:
+    """``base`` with its ``TOLDConfig`` fields ``changes`` replaced."""
+    return dataclasses.replace(base, told=dataclasses.replace(base.told, **changes))
+
+
 def _planner_collects(base: TrainConfig, planner_envs: int | None = None) -> TrainConfig:
     """``base`` with ``DATA_PLANNER`` driving the first ``planner_envs`` envs (all if None) and
     the noisy policy the rest."""
@@ -92,7 +97,7 @@ def planner_sarsa() -> TrainConfig:
     from the action the planner took next, so Q is the planner's value, not the policy's, and
     nothing is bootstrapped from actions the data never tried."""
     base = planner_data()
-    return dataclasses.replace(base, told=dataclasses.replace(base.told, td_bootstrap="behaviour"))
+    return _with_model(base, td_bootstrap="behaviour")
 
 
 def utd4() -> TrainConfig:
@@ -124,9 +129,7 @@ def planner_view_q() -> TrainConfig:
     the policy prior reads is trained on real scans alone. Tests whether the views reached the
     policy prior (14% training success in ``planner-view-value``) through the shared encoder."""
     base = planner_view_value()
-    return dataclasses.replace(
-        base, told=dataclasses.replace(base.told, view_loss_trains_encoder=False)
-    )
+    return _with_model(base, view_loss_trains_encoder=False)
 
 
 def sim_mixed_data_256() -> TrainConfig:
@@ -142,9 +145,7 @@ def mean_symexp() -> TrainConfig:
     sum_i p_i symexp(b_i) (``value_decoding="mean_of_symexp"``), in the TD targets, the policy
     loss and Phi: TD-MPC2's symexp(sum_i p_i b_i) shrinks a two-peaked return toward 0."""
     base = preset("cpu")
-    return dataclasses.replace(
-        base, told=dataclasses.replace(base.told, value_decoding="mean_of_symexp")
-    )
+    return _with_model(base, value_decoding="mean_of_symexp")
 
 
 def sim_mixed_mean_symexp() -> TrainConfig:
@@ -152,9 +153,7 @@ def sim_mixed_mean_symexp() -> TrainConfig:
     decoding: the planner-collected data holds both peaks of the return, crashes and goals, so
     it is where symexp(sum_i p_i b_i) shrinks the value most."""
     base = sim_mixed_data_256()
-    return dataclasses.replace(
-        base, told=dataclasses.replace(base.told, value_decoding="mean_of_symexp")
-    )
+    return _with_model(base, value_decoding="mean_of_symexp")
 
 
 def sim_planner_half() -> TrainConfig:
@@ -179,7 +178,7 @@ def sim_planner_half_five_heads() -> TrainConfig:
     (pessimism compounding through the targets), and the planner's Phi, the mean of all heads,
     averages only two."""
     base = sim_planner_half()
-    return dataclasses.replace(base, told=dataclasses.replace(base.told, num_q=5))
+    return _with_model(base, num_q=5)
 
 
 VARIANTS = {
