@@ -15,6 +15,7 @@ import numpy as np
 
 from raytold_jax.distributed import initialize_from_env, is_main_process
 from raytold_jax.env import EnvParams, reset
+from raytold_jax.evaluate.blocks import DEFAULT_BLOCK_SIZE, run_fingerprint, run_in_blocks
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.sharded import EPISODE_KEYS, run_episodes_everywhere
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
@@ -37,6 +38,8 @@ OTHER_ALPHA = 0.1
 # `make reproduce` (or an explicit --results) writes there.
 DEFAULT_RESULTS = "runs/eval"
 COMMITTED_RESULTS = "results"
+# Finished blocks of an evaluation under way (evaluate.blocks), one folder per run.
+PARTIAL_RESULTS = Path("runs/partial")
 
 
 def default_alpha(method: str, perception: str) -> float:
@@ -151,20 +154,48 @@ def evaluate(
     out_dir: Path,
     env_params: EnvParams | None = None,
     reference: Path | None = None,
+    block_size: int = DEFAULT_BLOCK_SIZE,
+    partial_root: Path | None = PARTIAL_RESULTS,
 ) -> dict[str, Any]:
     """Run (over every device of every process), summarise, save ``out_dir/<name>.json`` and
     regenerate ``out_dir/table.md`` (process 0 writes them); without an MPPI row in ``out_dir``
-    the table pairs the method with ``reference``'s (``table.write_table``)."""
+    the table pairs the method with ``reference``'s (``table.write_table``).
+
+    The seeds run in blocks of ``block_size`` (0: one block). In a single-process run each
+    finished block is kept under ``partial_root`` (None: not kept), so that the same call,
+    made again after an interruption, runs only the blocks still missing (``evaluate.blocks``).
+    """
     env_params = env_params or EnvParams()
-    episodes = run_episodes_everywhere(
-        method.plan,
-        method.params,
-        seeds,
-        env_params,
-        method.config.horizon,
-        desc=method.name,
-        perception=method.config.perception,
-    )
+    env_record = {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)}
+    record = provenance(method.config.perception)
+    save_dir = None
+    if partial_root is not None and jax.process_count() == 1:
+        settings = {
+            "method": method.name,
+            "planner_config": dataclasses.asdict(method.config),
+            "env_params": env_record,
+            "seeds": list(seeds),
+            "block_size": block_size,
+            # The package's source stands for the commit; the CPU is left out (SPEC §5's pin).
+            **{k: v for k, v in record.items() if k not in ("commit", "cpu")},
+        }
+        save_dir = partial_root / f"{method.name}-{run_fingerprint(settings, method.ckpt)[:16]}"
+        if save_dir.exists():
+            done = len(list(save_dir.glob("block_*.json")))
+            print(f"{method.name}: resuming, {done} finished block(s) in {save_dir}")
+
+    def run_block(block: list[int], label: str) -> dict[str, Any]:
+        return run_episodes_everywhere(
+            method.plan,
+            method.params,
+            block,
+            env_params,
+            method.config.horizon,
+            desc=f"{method.name} {label}",
+            perception=method.config.perception,
+        )
+
+    episodes = run_in_blocks(run_block, seeds, EPISODE_KEYS, block_size, save_dir)
     metrics = summarize(episodes, env_params.dt)
     metrics["plan_ms_single_env"] = plan_latency(method, env_params)
     metrics["wall_s"] = episodes["wall_s"]
@@ -174,9 +205,9 @@ def evaluate(
         "method": method.name,
         "label": method.label,
         "planner_config": dataclasses.asdict(method.config),
-        "env_params": {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)},
+        "env_params": env_record,
         "ckpt": method.ckpt,
-        "provenance": provenance(method.config.perception),
+        "provenance": record,
         "metrics": metrics,
         "episodes": {key: np.asarray(episodes[key]).tolist() for key in EPISODE_KEYS},
     }
@@ -255,7 +286,17 @@ def main(argv: list[str] | None = None) -> None:
         f"the committed reference rows are under {COMMITTED_RESULTS}/, written by "
         "`make reproduce`)",
     )
+    parser.add_argument(
+        "--block-size",
+        type=int,
+        default=DEFAULT_BLOCK_SIZE,
+        help=f"seeds per block (default {DEFAULT_BLOCK_SIZE}; 0: one block). Each finished block "
+        f"is kept under {PARTIAL_RESULTS}/ until the run ends, so the same command run again "
+        "after an interruption runs only the blocks still missing",
+    )
     args = parser.parse_args(argv)
+    if args.block_size < 0:
+        parser.error(f"--block-size must be >= 0, got {args.block_size}")
     try:
         initialize_from_env()
     except ValueError as err:
@@ -274,7 +315,7 @@ def main(argv: list[str] | None = None) -> None:
     folder = results_folder(args.results, args.suite, args.seeds, args.perception)
     # A fresh `make eval` of one method is compared with the committed MPPI row of its suite.
     reference = results_folder(COMMITTED_RESULTS, args.suite, args.seeds, args.perception)
-    result = evaluate(method, seeds, folder, reference=reference)
+    result = evaluate(method, seeds, folder, reference=reference, block_size=args.block_size)
     if not is_main_process():
         return
     m = result["metrics"]
