@@ -93,21 +93,38 @@ def test_the_fingerprint_sees_settings_and_model_files(tmp_path):
     assert base != run_fingerprint({"alpha": 0.1, "seeds": [1, 2]}, ckpt)
 
 
-def test_evaluate_in_blocks_gives_the_episodes_of_one_batch(tmp_path):
+def test_an_interrupted_evaluate_resumes_to_the_uninterrupted_row(tmp_path, monkeypatch):
+    import raytold_jax.evaluate.cli as cli
+
     params = EnvParams(max_steps=40)
     cfg = PlannerConfig(num_samples=16, horizon=5, iterations=1)
     method = Method("mppi", "MPPI (tiny)", make_plan(cfg, params), None, cfg, None)
     seeds = list(range(5))
-    whole = evaluate(method, seeds, tmp_path / "whole", params, block_size=0, partial_root=None)
     partial_root = tmp_path / "partial"
-    blocks = evaluate(
-        method, seeds, tmp_path / "blocks", params, block_size=2, partial_root=partial_root
+    whole = evaluate(method, seeds, tmp_path / "whole", params, block_size=2, partial_root=None)
+
+    real, calls = cli.run_episodes_everywhere, []
+
+    def stops_in_block_two(*args, **kwargs):
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        calls.append(args[2])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cli, "run_episodes_everywhere", stops_in_block_two)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(
+            method, seeds, tmp_path / "resumed", params, block_size=2, partial_root=partial_root
+        )
+    monkeypatch.setattr(cli, "run_episodes_everywhere", real)
+    resumed = evaluate(
+        method, seeds, tmp_path / "resumed", params, block_size=2, partial_root=partial_root
     )
+    assert calls == [[0, 1]]
     assert not any(partial_root.iterdir())  # the run's folder is gone once it is whole
-    for key in ("seed", "outcome", "steps"):
-        assert blocks["episodes"][key] == whole["episodes"][key]
-    # Batches of another size may round the last bits apart under `make test`'s fast-compile
-    # flags (tests/test_evaluate.py); the optimised programs agree bit for bit.
-    for key in set(EPISODE_KEYS) - {"seed", "outcome", "steps"}:
-        np.testing.assert_allclose(blocks["episodes"][key], whole["episodes"][key], rtol=1e-4)
-    assert json.loads((tmp_path / "blocks" / "mppi.json").read_text())["metrics"]["episodes"] == 5
+    # Same blocks, same programs: the resumed row is the uninterrupted one, episode for episode.
+    for key in EPISODE_KEYS:
+        assert resumed["episodes"][key] == whole["episodes"][key]
+    assert resumed["block_size"] == 2
+    saved = json.loads((tmp_path / "resumed" / "mppi.json").read_text())
+    assert saved["metrics"]["episodes"] == 5 and saved["block_size"] == 2

@@ -1,10 +1,12 @@
 """Evaluations that survive being stopped: the seeds run in blocks, and each finished block is
 saved, so that a rerun of the same command picks up where the last one stopped.
 
-A scenario is fixed by its seed alone and an episode's numbers do not depend on the batch it
-runs in (``tests/test_evaluate.py``), so a run in blocks, interrupted or not, gives the same
-episodes as one batch of every seed. A block is reused only by a run that matches it in
-everything that could change an episode: the planner and env settings, the seeds, the model's
+A scenario is fixed by its seed, and a block by its seeds and the compiled programs, so an
+interrupted run in blocks ends with the row an uninterrupted run in the same blocks writes. It
+need not be the row of one batch of every seed: XLA:CPU rounds some operations differently at
+other batch sizes, and the closed loop can turn the last bits into another outcome
+(docs/known_limits.md). A block is reused only by a run that matches it in everything that
+could change an episode: the planner and env settings, the seeds and block size, the model's
 files, this package's source, the XLA flags and the JAX versions (``run_fingerprint``). The
 saved blocks are removed once the whole run is done.
 """
@@ -21,9 +23,8 @@ from typing import Any
 
 import numpy as np
 
-# Blocks of 250 cut a 1 000-seed suite into four parts; a smaller batch costs about the same
-# per episode (its stragglers are gathered into a batch of eight or more either way).
-DEFAULT_BLOCK_SIZE = 250
+# One block by default: the committed rows were each made in one batch of their seeds.
+DEFAULT_BLOCK_SIZE = 0
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 

@@ -161,9 +161,11 @@ def evaluate(
     regenerate ``out_dir/table.md`` (process 0 writes them); without an MPPI row in ``out_dir``
     the table pairs the method with ``reference``'s (``table.write_table``).
 
-    The seeds run in blocks of ``block_size`` (0: one block). In a single-process run each
-    finished block is kept under ``partial_root`` (None: not kept), so that the same call,
-    made again after an interruption, runs only the blocks still missing (``evaluate.blocks``).
+    The seeds run in blocks of ``block_size`` (0, the default: one batch of every seed, as the
+    committed rows were made). In a single-process run each finished block is kept under
+    ``partial_root`` (None: not kept), so that the same call made again after an interruption
+    runs only the blocks still missing and writes the row an uninterrupted run in the same
+    blocks writes (``evaluate.blocks``; another block size can round episodes apart).
     """
     env_params = env_params or EnvParams()
     env_record = {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)}
@@ -207,6 +209,7 @@ def evaluate(
         "planner_config": dataclasses.asdict(method.config),
         "env_params": env_record,
         "ckpt": method.ckpt,
+        "block_size": block_size,
         "provenance": record,
         "metrics": metrics,
         "episodes": {key: np.asarray(episodes[key]).tolist() for key in EPISODE_KEYS},
@@ -290,9 +293,10 @@ def main(argv: list[str] | None = None) -> None:
         "--block-size",
         type=int,
         default=DEFAULT_BLOCK_SIZE,
-        help=f"seeds per block (default {DEFAULT_BLOCK_SIZE}; 0: one block). Each finished block "
-        f"is kept under {PARTIAL_RESULTS}/ until the run ends, so the same command run again "
-        "after an interruption runs only the blocks still missing",
+        help="seeds per block (default 0: one batch of every seed, as the committed rows were "
+        f"made). Each finished block is kept under {PARTIAL_RESULTS}/ until the run ends, so "
+        "the same command run again after an interruption runs only the blocks still missing; "
+        "another block size can round some episodes apart (docs/known_limits.md)",
     )
     args = parser.parse_args(argv)
     if args.block_size < 0:
