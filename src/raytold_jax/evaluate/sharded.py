@@ -3,8 +3,9 @@
 The seeds are cut into one contiguous share per process (``jax.process_index()`` order), each
 padded to a multiple of the process's devices with copies of the last seed; each process runs
 its share split over its own devices, and the per-episode results are gathered from every
-process and trimmed back to ``seeds``. A scenario is fixed by its seed alone, so the outcomes do
-not depend on how the seeds were split.
+process and trimmed back to ``seeds``. A scenario is fixed by its seed alone, so every split
+runs the same scenarios; the batch each share runs in can still round an episode's last bits
+apart from a one-device run (docs/known_limits.md).
 """
 
 from __future__ import annotations
