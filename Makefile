@@ -57,7 +57,8 @@ train: $(STAMP)
 
 eval: $(STAMP)
 	$(PY) -m raytold_jax.evaluate --method $(METHOD) $(if $(ALPHA),--alpha $(ALPHA)) --suite $(SUITE) \
-		--perception $(PERCEPTION) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT))
+		--perception $(PERCEPTION) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT)) \
+		$(if $(BLOCK),--block-size $(BLOCK))
 
 reproduce table: $(STAMP)
 	$(PY) experiments/reproduce.py
