@@ -57,8 +57,7 @@ train: $(STAMP)
 
 eval: $(STAMP)
 	$(PY) -m raytold_jax.evaluate --method $(METHOD) $(if $(ALPHA),--alpha $(ALPHA)) --suite $(SUITE) \
-		--perception $(PERCEPTION) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT)) \
-		$(if $(BLOCK),--block-size $(BLOCK))
+		--perception $(PERCEPTION) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT))
 
 reproduce table: $(STAMP)
 	$(PY) experiments/reproduce.py

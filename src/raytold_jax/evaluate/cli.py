@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -15,7 +16,6 @@ import numpy as np
 
 from raytold_jax.distributed import initialize_from_env, is_main_process
 from raytold_jax.env import EnvParams, reset
-from raytold_jax.evaluate.blocks import DEFAULT_BLOCK_SIZE, run_fingerprint, run_in_blocks
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.sharded import EPISODE_KEYS, run_episodes_everywhere
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
@@ -38,8 +38,9 @@ OTHER_ALPHA = 0.1
 # `make reproduce` (or an explicit --results) writes there.
 DEFAULT_RESULTS = "runs/eval"
 COMMITTED_RESULTS = "results"
-# Finished blocks of an evaluation under way (evaluate.blocks), one folder per run.
+# The saved state of each evaluation under way (`run_episodes`'s resume_file), one per run.
 PARTIAL_RESULTS = Path("runs/partial")
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 
 def default_alpha(method: str, perception: str) -> float:
@@ -148,56 +149,64 @@ def plan_latency(method: Method, env_params: EnvParams, repeats: int = 20) -> fl
     return 1e3 * float(np.median(times))
 
 
+def run_fingerprint(settings: dict[str, Any], ckpt: str | Path | None) -> str:
+    """A hex digest of ``settings`` (JSON-able), the files of the checkpoint folder ``ckpt``
+    (if any) and every ``.py`` file of this package: what decides a run's episodes."""
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode())
+    for root, pattern in ([(Path(ckpt), "*")] if ckpt else []) + [(PACKAGE_DIR, "*.py")]:
+        for path in sorted(p for p in root.rglob(pattern) if p.is_file()):
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 def evaluate(
     method: Method,
     seeds: list[int],
     out_dir: Path,
     env_params: EnvParams | None = None,
     reference: Path | None = None,
-    block_size: int = DEFAULT_BLOCK_SIZE,
     partial_root: Path | None = PARTIAL_RESULTS,
+    save_every_s: float = 60.0,
 ) -> dict[str, Any]:
     """Run (over every device of every process), summarise, save ``out_dir/<name>.json`` and
     regenerate ``out_dir/table.md`` (process 0 writes them); without an MPPI row in ``out_dir``
     the table pairs the method with ``reference``'s (``table.write_table``).
 
-    The seeds run in blocks of ``block_size`` (0, the default: one batch of every seed, as the
-    committed rows were made). In a single-process run each finished block is kept under
-    ``partial_root`` (None: not kept), so that the same call made again after an interruption
-    runs only the blocks still missing and writes the row an uninterrupted run in the same
-    blocks writes (``evaluate.blocks``; another block size can round episodes apart).
+    A single-process run saves its state under ``partial_root`` (None: not saved) every
+    ``save_every_s`` seconds, keyed by ``run_fingerprint`` of the planner and env settings, the
+    seeds, the model's files, this package's source, the XLA flags and the JAX versions. The
+    same call made again after an interruption goes on from there and writes the row the
+    uninterrupted run would have written.
     """
     env_params = env_params or EnvParams()
     env_record = {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)}
     record = provenance(method.config.perception)
-    save_dir = None
-    if partial_root is not None and jax.process_count() == 1:
+    resume_file = None
+    if partial_root is not None:
         settings = {
             "method": method.name,
             "planner_config": dataclasses.asdict(method.config),
             "env_params": env_record,
             "seeds": list(seeds),
-            "block_size": block_size,
             # The package's source stands for the commit; the CPU is left out (SPEC §5's pin).
             **{k: v for k, v in record.items() if k not in ("commit", "cpu")},
         }
-        save_dir = partial_root / f"{method.name}-{run_fingerprint(settings, method.ckpt)[:16]}"
-        if save_dir.exists():
-            done = len(list(save_dir.glob("block_*.json")))
-            print(f"{method.name}: resuming, {done} finished block(s) in {save_dir}")
-
-    def run_block(block: list[int], label: str) -> dict[str, Any]:
-        return run_episodes_everywhere(
-            method.plan,
-            method.params,
-            block,
-            env_params,
-            method.config.horizon,
-            desc=f"{method.name} {label}",
-            perception=method.config.perception,
-        )
-
-    episodes = run_in_blocks(run_block, seeds, EPISODE_KEYS, block_size, save_dir)
+        fingerprint = run_fingerprint(settings, method.ckpt)[:16]
+        resume_file = Path(partial_root) / f"{method.name}-{fingerprint}.npz"
+        if resume_file.exists() and jax.process_count() == 1:
+            print(f"{method.name}: resuming from {resume_file}")
+    episodes = run_episodes_everywhere(
+        method.plan,
+        method.params,
+        seeds,
+        env_params,
+        method.config.horizon,
+        desc=method.name,
+        perception=method.config.perception,
+        resume_file=resume_file,
+        save_every_s=save_every_s,
+    )
     metrics = summarize(episodes, env_params.dt)
     metrics["plan_ms_single_env"] = plan_latency(method, env_params)
     metrics["wall_s"] = episodes["wall_s"]
@@ -209,7 +218,6 @@ def evaluate(
         "planner_config": dataclasses.asdict(method.config),
         "env_params": env_record,
         "ckpt": method.ckpt,
-        "block_size": block_size,
         "provenance": record,
         "metrics": metrics,
         "episodes": {key: np.asarray(episodes[key]).tolist() for key in EPISODE_KEYS},
@@ -289,18 +297,7 @@ def main(argv: list[str] | None = None) -> None:
         f"the committed reference rows are under {COMMITTED_RESULTS}/, written by "
         "`make reproduce`)",
     )
-    parser.add_argument(
-        "--block-size",
-        type=int,
-        default=DEFAULT_BLOCK_SIZE,
-        help="seeds per block (default 0: one batch of every seed, as the committed rows were "
-        f"made). Each finished block is kept under {PARTIAL_RESULTS}/ until the run ends, so "
-        "the same command run again after an interruption runs only the blocks still missing; "
-        "another block size can round some episodes apart (docs/known_limits.md)",
-    )
     args = parser.parse_args(argv)
-    if args.block_size < 0:
-        parser.error(f"--block-size must be >= 0, got {args.block_size}")
     try:
         initialize_from_env()
     except ValueError as err:
@@ -319,7 +316,7 @@ def main(argv: list[str] | None = None) -> None:
     folder = results_folder(args.results, args.suite, args.seeds, args.perception)
     # A fresh `make eval` of one method is compared with the committed MPPI row of its suite.
     reference = results_folder(COMMITTED_RESULTS, args.suite, args.seeds, args.perception)
-    result = evaluate(method, seeds, folder, reference=reference, block_size=args.block_size)
+    result = evaluate(method, seeds, folder, reference=reference)
     if not is_main_process():
         return
     m = result["metrics"]

@@ -7,8 +7,10 @@ obstacles ignore the ego, so every method meets the same crowd.
 from __future__ import annotations
 
 import functools
+import os
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -100,6 +102,49 @@ def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record
     return run_chunk
 
 
+def _save_run_state(path: Path, arrays: Any, state: tuple) -> None:
+    """Write the device arrays ``arrays`` (a pytree) and the host bookkeeping ``state`` of a
+    run to ``path`` (.npz), whole or not at all."""
+    t, elapsed, index, flags, stats, recorded = state
+    named = {f"leaf_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(arrays))}
+    named |= {f"stat_{key}": value for key, value in stats.items()}
+    named |= {"t": t, "elapsed": elapsed, "index": index, "flags": flags, "recorded": recorded}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".tmp")
+    with open(partial, "wb") as f:
+        np.savez(f, **named)
+    os.replace(partial, path)
+
+
+def _load_run_state(path: Path, arrays: Any, stats: dict[str, np.ndarray]) -> tuple[Any, tuple]:
+    """The saved ``(arrays, state)`` of ``_save_run_state``, the arrays in the structure of the
+    fresh run's ``arrays`` (their batch may since have been compacted); a file that does not
+    fit this run is refused."""
+    leaves, treedef = jax.tree.flatten(arrays)
+    names = [f"leaf_{i}" for i in range(len(leaves))]
+    expected = {"t", "elapsed", "index", "flags", "recorded", *names}
+    expected |= {f"stat_{key}" for key in stats}
+    with np.load(path) as saved:
+        fits = set(saved.files) == expected and saved["flags"].shape[0] == len(stats["steps"])
+        fits = fits and all(
+            saved[name].dtype == leaf.dtype and saved[name].shape[1:] == leaf.shape[1:]
+            for name, leaf in zip(names, leaves, strict=True)
+        )
+        if not fits:
+            raise ValueError(f"{path} holds the state of another run; remove it to start afresh")
+        restored = treedef.unflatten([jnp.asarray(saved[name]) for name in names])
+        state = (
+            int(saved["t"]),
+            float(saved["elapsed"]),
+            saved["index"],
+            saved["flags"],
+            {key: saved[f"stat_{key}"] for key in stats},
+            saved["recorded"],
+        )
+    return restored, state
+
+
 def run_episodes(
     plan: Callable,
     model_params: Any,
@@ -112,11 +157,19 @@ def run_episodes(
     desc: str = "episodes",
     perception: str = "lidar",
     mesh: Mesh | None = None,
+    resume_file: Path | None = None,
+    save_every_s: float = 60.0,
 ) -> dict[str, Any]:
     """Run one episode per seed with ``plan`` (built for the ``perception`` regime, with
     ``horizon`` steps) until every episode has ended; with ``mesh``, the scenarios are split
     over its devices (their number must divide over them) and the jitted chunk runs
     partitioned, each scenario's numbers as on one device.
+
+    With ``resume_file`` (not with ``record``), the whole run's state is saved there every
+    ``save_every_s`` seconds; a run that finds the file goes on from it, and the file is removed
+    at the end. The resumed run computes what the stopped one would have computed next (the
+    same programs on the same batches), so its result is the uninterrupted run's, bit for bit.
+    The caller keys the file to everything that decides the episodes (``evaluate``).
 
     Returns numpy arrays keyed ``seed``, ``outcome`` (names from OUTCOMES), ``steps``,
     ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` and, with
@@ -160,9 +213,17 @@ def run_episodes(
     final_stats = {key: np.zeros(n, np.asarray(value).dtype) for key, value in carry[4].items()}
     recorded = np.zeros(n, bool)
     traces = []
-    start = time.perf_counter()
-    t = 0
+    t, elapsed = 0, 0.0
+    if record and resume_file is not None:
+        raise ValueError("run_episodes: a recording run cannot be resumed (resume_file)")
+    if resume_file is not None and Path(resume_file).exists():
+        (carry, keys), (t, elapsed, index, final_flags, final_stats, recorded) = _load_run_state(
+            resume_file, (carry, keys), final_stats
+        )
+        carry, keys = placed((carry, keys))
+    start = last_save = time.perf_counter()
     with progress_bar(n, desc=desc, unit="ep", disable=not progress, leave=False) as bar:
+        bar.n = int(recorded.sum())
         while t < env_params.max_steps:
             carry, trace = run_chunk(model_params, carry, keys, jnp.int32(t))
             t += chunk
@@ -188,7 +249,14 @@ def run_episodes(
                 positions = np.concatenate([live, np.full(size - len(live), live[0])])
                 carry, keys = placed(jax.tree.map(lambda x, p=positions: x[p], (carry, keys)))
                 index = index[positions]
-    wall = time.perf_counter() - start
+            now = time.perf_counter()
+            if resume_file is not None and now - last_save >= save_every_s:
+                state = (t, elapsed + now - start, index, final_flags, final_stats, recorded)
+                _save_run_state(resume_file, (carry, keys), state)
+                last_save = now
+    wall = elapsed + time.perf_counter() - start
+    if resume_file is not None and Path(resume_file).exists():
+        os.remove(resume_file)
     outcome_flags, stats = final_flags, final_stats
     if not (outcome_flags.sum(axis=1) == 1).all():
         raise RuntimeError("run_episodes: an episode ended without exactly one outcome")

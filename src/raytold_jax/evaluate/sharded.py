@@ -11,6 +11,7 @@ apart from a one-device run (docs/known_limits.md).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -44,12 +45,16 @@ def run_episodes_everywhere(
     progress: bool = True,
     desc: str = "episodes",
     perception: str = "lidar",
+    resume_file: Path | None = None,
+    save_every_s: float = 60.0,
 ) -> dict[str, Any]:
     """``run_episodes(plan, model_params, seeds, env_params, horizon, perception=...)`` spread
     over every device
     of every process; every process calls it with the same arguments and gets the whole result
     (the ``EPISODE_KEYS`` arrays (N,) in ``seeds`` order, ``wall_s``: the slowest process's
-    time, ``env_steps``). Progress is shown by process 0 only."""
+    time, ``env_steps``). Progress is shown by process 0 only. ``resume_file`` (saved every
+    ``save_every_s``) makes a single-process run resumable (``run_episodes``); a multi-process
+    run ignores it."""
     mesh = local_mesh()
     shares = process_shares(seeds, jax.process_count(), mesh.size)
     mine = run_episodes(
@@ -62,6 +67,8 @@ def run_episodes_everywhere(
         desc=desc,
         perception=perception,
         mesh=mesh,
+        resume_file=resume_file if jax.process_count() == 1 else None,
+        save_every_s=save_every_s,
     )
     local = {key: np.asarray(mine[key]) for key in EPISODE_KEYS}
     local["outcome"] = np.asarray([OUTCOMES.index(name) for name in local["outcome"]])
