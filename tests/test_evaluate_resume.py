@@ -64,10 +64,23 @@ def test_a_stopped_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch
         np.testing.assert_array_equal(resumed[key], whole[key])
 
 
-def test_a_saved_state_of_another_run_is_refused(tmp_path):
+def test_a_saved_state_of_another_run_is_refused(tmp_path, monkeypatch):
     saved = tmp_path / "state.npz"
     np.savez(saved, t=10, elapsed=1.0)
-    with pytest.raises(ValueError, match="another run"):
+    with pytest.raises(ValueError, match="no state of this run"):
+        runner.run_episodes(PLAN, None, SEEDS, PARAMS, horizon=5, progress=False, resume_file=saved)
+    saved.write_bytes(b"PK\x03\x04 cut short")  # a file a crash left half-written
+    with pytest.raises(ValueError, match="no state of this run"):
+        runner.run_episodes(PLAN, None, SEEDS, PARAMS, horizon=5, progress=False, resume_file=saved)
+    # A whole state, but of a run over other seeds: its arrays fit, its seed count does not.
+    saved.unlink()
+    stopping_after(2, monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_episodes(
+            PLAN, None, SEEDS[:8], PARAMS, 5, progress=False, resume_file=saved, save_every_s=0
+        )
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="no state of this run"):
         runner.run_episodes(PLAN, None, SEEDS, PARAMS, horizon=5, progress=False, resume_file=saved)
     with pytest.raises(ValueError, match="recording run"):
         runner.run_episodes(PLAN, None, SEEDS, PARAMS, 5, record=True, resume_file=saved)

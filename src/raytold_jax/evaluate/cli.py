@@ -21,7 +21,7 @@ from raytold_jax.evaluate.sharded import EPISODE_KEYS, run_episodes_everywhere
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
 from raytold_jax.evaluate.table import write_table
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
-from raytold_jax.reproducibility import pin_xla_cpu, provenance
+from raytold_jax.reproducibility import PINNED_XLA_FLAGS, pin_xla_cpu, provenance
 
 # Each regime ships the model chosen for it on calibration seeds (docs/raytold_attempts.md):
 # in the paper's regime the one trained on the hybrid planner's own data (eleventh round).
@@ -155,8 +155,8 @@ def run_fingerprint(settings: dict[str, Any], ckpt: str | Path | None) -> str:
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode())
     for root, pattern in ([(Path(ckpt), "*")] if ckpt else []) + [(PACKAGE_DIR, "*.py")]:
         for path in sorted(p for p in root.rglob(pattern) if p.is_file()):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
+            name = str(path.relative_to(root)).encode()
+            digest.update(name + b"\0" + hashlib.sha256(path.read_bytes()).digest())
     return digest.hexdigest()
 
 
@@ -184,13 +184,26 @@ def evaluate(
     record = provenance(method.config.perception)
     resume_file = None
     if partial_root is not None:
+        pinned = set(PINNED_XLA_FLAGS) <= set(record["xla_flags"].split())
         settings = {
             "method": method.name,
             "planner_config": dataclasses.asdict(method.config),
             "env_params": env_record,
             "seeds": list(seeds),
-            # The package's source stands for the commit; the CPU is left out (SPEC §5's pin).
-            **{k: v for k, v in record.items() if k not in ("commit", "cpu")},
+            # The package's source stands for the commit; the CPU is left out under SPEC §5's
+            # pin, which makes the floats the same on any x86-64 CPU.
+            **{k: v for k, v in record.items() if k not in ("commit", "cpu", "xla_flags")},
+            "xla_flags": sorted(record["xla_flags"].split()),
+            "cpu": None if pinned else record["cpu"],
+            "device_kind": jax.devices()[0].device_kind,
+            "jax_config": {
+                name: getattr(jax.config, name)
+                for name in (
+                    "jax_enable_x64",
+                    "jax_threefry_partitionable",
+                    "jax_default_matmul_precision",
+                )
+            },
         }
         fingerprint = run_fingerprint(settings, method.ckpt)[:16]
         resume_file = Path(partial_root) / f"{method.name}-{fingerprint}.npz"

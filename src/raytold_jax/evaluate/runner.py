@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import functools
 import os
+import tempfile
 import time
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -111,9 +113,11 @@ def _save_run_state(path: Path, arrays: Any, state: tuple) -> None:
     named |= {"t": t, "elapsed": elapsed, "index": index, "flags": flags, "recorded": recorded}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".tmp")
-    with open(partial, "wb") as f:
+    handle, partial = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(handle, "wb") as f:
         np.savez(f, **named)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(partial, path)
 
 
@@ -125,14 +129,28 @@ def _load_run_state(path: Path, arrays: Any, stats: dict[str, np.ndarray]) -> tu
     names = [f"leaf_{i}" for i in range(len(leaves))]
     expected = {"t", "elapsed", "index", "flags", "recorded", *names}
     expected |= {f"stat_{key}" for key in stats}
-    with np.load(path) as saved:
-        fits = set(saved.files) == expected and saved["flags"].shape[0] == len(stats["steps"])
+    refused = ValueError(f"{path} holds no state of this run; remove it to start afresh")
+    try:
+        saved = np.load(path)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # cut short, or not ours
+        raise refused from err
+    with saved:
+        n = len(stats["steps"])
+        fits = set(saved.files) == expected and saved["flags"].shape[0] == n
+        fits = (
+            fits
+            and all(saved[f"stat_{key}"].shape == (n,) for key in stats)
+            and saved["recorded"].shape == (n,)
+        )
+        batch = len(saved["index"]) if fits else -1
         fits = fits and all(
-            saved[name].dtype == leaf.dtype and saved[name].shape[1:] == leaf.shape[1:]
+            saved[name].dtype == leaf.dtype
+            and saved[name].shape[1:] == leaf.shape[1:]
+            and saved[name].shape[:1] == (batch,)
             for name, leaf in zip(names, leaves, strict=True)
         )
         if not fits:
-            raise ValueError(f"{path} holds the state of another run; remove it to start afresh")
+            raise refused
         restored = treedef.unflatten([jnp.asarray(saved[name]) for name in names])
         state = (
             int(saved["t"]),
@@ -168,8 +186,9 @@ def run_episodes(
     With ``resume_file`` (not with ``record``), the whole run's state is saved there every
     ``save_every_s`` seconds; a run that finds the file goes on from it, and the file is removed
     at the end. The resumed run computes what the stopped one would have computed next (the
-    same programs on the same batches), so its result is the uninterrupted run's, bit for bit.
-    The caller keys the file to everything that decides the episodes (``evaluate``).
+    same programs on the same batches), so its result is the uninterrupted run's, bit for bit;
+    its ``wall_s`` also counts the work redone since the last save and the recompilation. The
+    caller keys the file to everything that decides the episodes (``evaluate``).
 
     Returns numpy arrays keyed ``seed``, ``outcome`` (names from OUTCOMES), ``steps``,
     ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` and, with
