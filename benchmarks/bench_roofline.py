@@ -351,7 +351,7 @@ def pieces() -> tuple[dict, dict, dict]:
     for name, pcfg in (("MPPI plan", PlannerConfig()), ("RAY-TOLD plan (α = 0.1)", cfg)):
         plan = make_plan(pcfg, params_env, model_cfg)
         plans[name] = (plan, (model, init_plan_state(obs, pcfg), key), 1, "plan")
-    return out, plans, {"model_cfg": model_cfg}
+    return out, plans, {"model_cfg": model_cfg, "ckpt": DEFAULT_CKPT}
 
 
 def train_pieces(quick: bool) -> dict:
@@ -706,11 +706,11 @@ def render(
         [
             f"Pinned XLA:CPU (`{os.environ.get('XLA_FLAGS', '')}`). Medians of {repeats} "
             "repeats; every piece and the ceilings timed round-robin in one process, so the "
-            "fractions are ratios under the same load. Model: the shipped `checkpoints/"
-            f"raytold_cpu` (MLP {info['model_cfg'].hidden_dim}, latent "
-            f"{info['model_cfg'].latent_dim}). FLOPs, transcendentals and bytes are XLA's cost "
-            "analysis of the compiled program with every scan unrolled; the matmul share is "
-            "from the jaxpr's `dot_general`s.",
+            "fractions are ratios under the same load. Model: the shipped "
+            f"`{info['ckpt']}` (MLP {info['model_cfg'].hidden_dim}, latent "
+            f"{info['model_cfg'].latent_dim}, {info['model_cfg'].num_q} Q heads). FLOPs, "
+            "transcendentals and bytes are XLA's cost analysis of the compiled program with "
+            "every scan unrolled; the matmul share is from the jaxpr's `dot_general`s.",
             "",
             "Ceilings (same process, interleaved): fp32 matmul "
             + ", ".join(f"{n.split()[-1]} {_gflops(r)} GFLOP/s" for n, r in mm_rates.items())
