@@ -183,7 +183,7 @@ def evaluate(
     env_record = {f.name: getattr(env_params, f.name) for f in dataclasses.fields(env_params)}
     record = provenance(method.config.perception)
     resume_file = None
-    if partial_root is not None:
+    if partial_root is not None and jax.process_count() == 1:
         pinned = set(PINNED_XLA_FLAGS) <= set(record["xla_flags"].split())
         settings = {
             "method": method.name,
@@ -207,7 +207,7 @@ def evaluate(
         }
         fingerprint = run_fingerprint(settings, method.ckpt)[:16]
         resume_file = Path(partial_root) / f"{method.name}-{fingerprint}.npz"
-        if resume_file.exists() and jax.process_count() == 1:
+        if resume_file.exists():
             print(f"{method.name}: resuming from {resume_file}")
     episodes = run_episodes_everywhere(
         method.plan,

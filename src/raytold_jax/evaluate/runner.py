@@ -6,6 +6,7 @@ obstacles ignore the ego, so every method meets the same crowd.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import tempfile
@@ -104,13 +105,35 @@ def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record
     return run_chunk
 
 
-def _save_run_state(path: Path, arrays: Any, state: tuple) -> None:
-    """Write the device arrays ``arrays`` (a pytree) and the host bookkeeping ``state`` of a
+@dataclasses.dataclass
+class RunProgress:
+    """The host-side bookkeeping of ``run_episodes``: what is saved beside the device arrays.
+
+    ``t``: env steps run; ``elapsed``: seconds of wall time before this process; ``index``:
+    batch position -> episode index (B,); ``flags``: each episode's outcome one-hot (N, outcomes);
+    ``stats``: each episode's statistics (N,) by name; ``recorded``: which episodes have ended (N,).
+    """
+
+    t: int
+    elapsed: float
+    index: np.ndarray
+    flags: np.ndarray
+    stats: dict[str, np.ndarray]
+    recorded: np.ndarray
+
+
+def _save_run_state(path: Path, arrays: Any, progress: RunProgress) -> None:
+    """Write the device arrays ``arrays`` (a pytree) and the host bookkeeping ``progress`` of a
     run to ``path`` (.npz), whole or not at all."""
-    t, elapsed, index, flags, stats, recorded = state
     named = {f"leaf_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(arrays))}
-    named |= {f"stat_{key}": value for key, value in stats.items()}
-    named |= {"t": t, "elapsed": elapsed, "index": index, "flags": flags, "recorded": recorded}
+    named |= {f"stat_{key}": value for key, value in progress.stats.items()}
+    named |= {
+        "t": progress.t,
+        "elapsed": progress.elapsed,
+        "index": progress.index,
+        "flags": progress.flags,
+        "recorded": progress.recorded,
+    }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, partial = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
@@ -121,8 +144,10 @@ def _save_run_state(path: Path, arrays: Any, state: tuple) -> None:
     os.replace(partial, path)
 
 
-def _load_run_state(path: Path, arrays: Any, stats: dict[str, np.ndarray]) -> tuple[Any, tuple]:
-    """The saved ``(arrays, state)`` of ``_save_run_state``, the arrays in the structure of the
+def _load_run_state(
+    path: Path, arrays: Any, stats: dict[str, np.ndarray]
+) -> tuple[Any, RunProgress]:
+    """The saved ``(arrays, progress)`` of ``_save_run_state``, the arrays in the structure of the
     fresh run's ``arrays`` (their batch may since have been compacted); a file that does not
     fit this run is refused."""
     leaves, treedef = jax.tree.flatten(arrays)
@@ -152,15 +177,15 @@ def _load_run_state(path: Path, arrays: Any, stats: dict[str, np.ndarray]) -> tu
         if not fits:
             raise refused
         restored = treedef.unflatten([jnp.asarray(saved[name]) for name in names])
-        state = (
-            int(saved["t"]),
-            float(saved["elapsed"]),
-            saved["index"],
-            saved["flags"],
-            {key: saved[f"stat_{key}"] for key in stats},
-            saved["recorded"],
+        progress = RunProgress(
+            t=int(saved["t"]),
+            elapsed=float(saved["elapsed"]),
+            index=saved["index"],
+            flags=saved["flags"],
+            stats={key: saved[f"stat_{key}"] for key in stats},
+            recorded=saved["recorded"],
         )
-    return restored, state
+    return restored, progress
 
 
 def run_episodes(
@@ -227,19 +252,22 @@ def run_episodes(
     # one, rounded up to a multiple of the devices) so that stragglers do not keep every finished
     # episode computing; each new size compiles once. Recording keeps the full batch so that
     # traces stay aligned.
-    index = np.arange(n)
-    final_flags = np.zeros((n, len(OUTCOMES)), bool)
-    final_stats = {key: np.zeros(n, np.asarray(value).dtype) for key, value in carry[4].items()}
-    recorded = np.zeros(n, bool)
+    progress = RunProgress(
+        t=0,
+        elapsed=0.0,
+        index=np.arange(n),
+        flags=np.zeros((n, len(OUTCOMES)), bool),
+        stats={key: np.zeros(n, np.asarray(value).dtype) for key, value in carry[4].items()},
+        recorded=np.zeros(n, bool),
+    )
     traces = []
-    t, elapsed = 0, 0.0
     if record and resume_file is not None:
         raise ValueError("run_episodes: a recording run cannot be resumed (resume_file)")
     if resume_file is not None and Path(resume_file).exists():
-        (carry, keys), (t, elapsed, index, final_flags, final_stats, recorded) = _load_run_state(
-            resume_file, (carry, keys), final_stats
-        )
+        (carry, keys), progress = _load_run_state(resume_file, (carry, keys), progress.stats)
         carry, keys = placed((carry, keys))
+    t, index = progress.t, progress.index
+    final_flags, final_stats, recorded = progress.flags, progress.stats, progress.recorded
     start = last_save = time.perf_counter()
     with progress_bar(n, desc=desc, unit="ep", disable=not progress, leave=False) as bar:
         bar.n = int(recorded.sum())
@@ -270,10 +298,12 @@ def run_episodes(
                 index = index[positions]
             now = time.perf_counter()
             if resume_file is not None and now - last_save >= save_every_s:
-                state = (t, elapsed + now - start, index, final_flags, final_stats, recorded)
-                _save_run_state(resume_file, (carry, keys), state)
+                saved = RunProgress(
+                    t, progress.elapsed + now - start, index, final_flags, final_stats, recorded
+                )
+                _save_run_state(resume_file, (carry, keys), saved)
                 last_save = now
-    wall = elapsed + time.perf_counter() - start
+    wall = progress.elapsed + time.perf_counter() - start
     if resume_file is not None and Path(resume_file).exists():
         os.remove(resume_file)
     outcome_flags, stats = final_flags, final_stats

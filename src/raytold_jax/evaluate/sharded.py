@@ -54,7 +54,9 @@ def run_episodes_everywhere(
     (the ``EPISODE_KEYS`` arrays (N,) in ``seeds`` order, ``wall_s``: the slowest process's
     time, ``env_steps``). Progress is shown by process 0 only. ``resume_file`` (saved every
     ``save_every_s``) makes a single-process run resumable (``run_episodes``); a multi-process
-    run ignores it."""
+    run cannot be resumed."""
+    if resume_file is not None and jax.process_count() > 1:
+        raise ValueError("run_episodes_everywhere: a multi-process run cannot be resumed")
     mesh = local_mesh()
     shares = process_shares(seeds, jax.process_count(), mesh.size)
     mine = run_episodes(
@@ -67,7 +69,7 @@ def run_episodes_everywhere(
         desc=desc,
         perception=perception,
         mesh=mesh,
-        resume_file=resume_file if jax.process_count() == 1 else None,
+        resume_file=resume_file,
         save_every_s=save_every_s,
     )
     local = {key: np.asarray(mine[key]) for key in EPISODE_KEYS}
