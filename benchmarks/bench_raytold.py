@@ -1,7 +1,8 @@
 """RAY-TOLD planning cost beside the MPPI baseline (``make bench-raytold``, part of ``make bench``).
 
-At the paper's settings (K = 256, H = 30, M = 3) with the shipped model, in both perception
-regimes: single-environment latency of RAY-TOLD (alpha = 0.1), MPPI and the no-value ablation
+At the paper's settings (K = 256, H = 30, M = 3), in both perception regimes, each with the
+model and alpha it ships (``evaluate.cli.DEFAULT_CKPTS``, ``SHIPPED_ALPHA``): single-environment
+latency of RAY-TOLD, MPPI and the no-value ablation (alpha = 0.1, as in Table II)
 timed interleaved in one process (their ratios are the figures to trust on a shared
 machine), throughput for 100 environments, compile times, and the wall time of
 ``make reproduce`` when a run of it recorded one.
@@ -17,7 +18,7 @@ from pathlib import Path
 import jax
 
 from raytold_jax.env import EnvParams, reset
-from raytold_jax.evaluate.cli import DEFAULT_CKPT
+from raytold_jax.evaluate.cli import DEFAULT_CKPT, DEFAULT_CKPTS, SHIPPED_ALPHA
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
 from raytold_jax.planner.latent import policy_sequence, terminal_value
@@ -39,6 +40,7 @@ from common import (  # noqa: E402
 )
 
 HEADING = "## RAY-TOLD planner (make bench-raytold)"
+RAYTOLD = "RAY-TOLD at the regime's shipped α"
 
 
 def cost_breakdown(
@@ -133,22 +135,20 @@ def main() -> None:
     quick = quick_mode()
     repeats = 3 if quick else 15
     params_env = EnvParams()
-    model, model_cfg = load_params(DEFAULT_CKPT)
+    models = {perception: load_params(DEFAULT_CKPTS[perception]) for perception in PERCEPTIONS}
     # Both perception regimes (SPEC §2), each planner against its own regime's MPPI: they share
-    # the rollout and scoring and differ only in where the obstacles come from.
-    planners = {
-        "MPPI": dict(),
-        "RAY-TOLD (α=0.1)": dict(method="raytold", alpha=0.1),
+    # the rollout and scoring and differ only in where the obstacles come from (and the model).
+    configs = {}
+    for perception in PERCEPTIONS:
+        alpha = SHIPPED_ALPHA[perception]
+        configs[perception, "MPPI"] = PlannerConfig(perception=perception)
+        configs[perception, RAYTOLD] = PlannerConfig(
+            perception=perception, method="raytold", alpha=alpha
+        )
         # The ablation row of Table II: what the terminal value costs.
-        "α=0.1 without the value (ablation)": dict(
-            method="raytold", alpha=0.1, use_terminal_value=False
-        ),
-    }
-    configs = {
-        (perception, name): PlannerConfig(perception=perception, **fields)
-        for perception in PERCEPTIONS
-        for name, fields in planners.items()
-    }
+        configs[perception, "α=0.1 without the value (ablation)"] = PlannerConfig(
+            perception=perception, method="raytold", alpha=0.1, use_terminal_value=False
+        )
     obs, env_state = reset(jax.random.PRNGKey(0), params_env)
     batch_obs, batch_env = jax.vmap(reset, in_axes=(0, None))(
         jax.random.split(jax.random.PRNGKey(1), 100), params_env
@@ -157,6 +157,7 @@ def main() -> None:
     single, batched, compiles = {}, {}, {}
     for (perception, name), cfg in configs.items():
         simulator = perception == "simulator"
+        model, model_cfg = models[perception]
         plan = make_plan(cfg, params_env, model_cfg)
         state = init_plan_state(obs, cfg, env_state if simulator else None)
         states = init_plan_state(batch_obs, cfg, batch_env if simulator else None)
@@ -164,8 +165,8 @@ def main() -> None:
         many = jax.jit(jax.vmap(plan, in_axes=(None, 0, 0)))
         key = (perception, name)
         compiles[key] = compile_seconds(plan, model, state, keys[0])
-        single[key] = lambda f=one, s=state: jax.block_until_ready(f(model, s, keys[0]))
-        batched[key] = lambda f=many, s=states: jax.block_until_ready(f(model, s, keys))
+        single[key] = lambda f=one, s=state, m=model: jax.block_until_ready(f(m, s, keys[0]))
+        batched[key] = lambda f=many, s=states, m=model: jax.block_until_ready(f(m, s, keys))
     t_single = interleaved(single, repeats, number=5)
     t_batch = interleaved(batched, max(2, repeats // 3))
     rows = []
@@ -174,7 +175,7 @@ def main() -> None:
         rows.append(
             [
                 f"`{perception}`",
-                name,
+                f"RAY-TOLD (α={configs[perception, name].alpha:g})" if name == RAYTOLD else name,
                 fmt_ms(per_plan),
                 f"{per_plan / t_single[perception, 'MPPI'].median:.2f}x",
                 fmt_rate(100 / t_batch[perception, name].median),
@@ -183,7 +184,7 @@ def main() -> None:
         )
     verdicts = []
     for perception in PERCEPTIONS:
-        rt = t_single[perception, "RAY-TOLD (α=0.1)"].median
+        rt = t_single[perception, RAYTOLD].median
         ratio = rt / t_single[perception, "MPPI"].median
         verdicts.append(
             f"`{perception}`: goal ≤ 10 ms per RAY-TOLD plan "
@@ -193,10 +194,15 @@ def main() -> None:
     lines = section_preamble(
         "make bench-raytold",
         [
-            f"Model: `{DEFAULT_CKPT}` (MLP {model_cfg.hidden_dim}, latent {model_cfg.latent_dim}, "
-            f"{model_cfg.num_q} Q heads). K = 256, H = 30, M = 3. Medians of {repeats} repeats of "
-            "5 calls, all six planners (three per perception regime) interleaved in one process; "
-            "each ratio is against the same regime's MPPI.",
+            "Models: "
+            + "; ".join(
+                f"`{perception}`: `{DEFAULT_CKPTS[perception]}` (MLP {cfg.hidden_dim}, latent "
+                f"{cfg.latent_dim}, {cfg.num_q} Q heads)"
+                for perception, (_, cfg) in models.items()
+            )
+            + f". K = 256, H = 30, M = 3. Medians of {repeats} repeats of 5 calls, all six "
+            "planners (three per perception regime) interleaved in one process; each ratio is "
+            "against the same regime's MPPI.",
             "",
             markdown_table(
                 [
@@ -213,7 +219,14 @@ def main() -> None:
             *verdicts,
         ],
     )
-    lines += ["", *cost_breakdown(model, model_cfg, obs, params_env, repeats), "", *eval_times()]
+    model, model_cfg = load_params(DEFAULT_CKPT)  # the pieces of the paper regime's plan
+    lines += [
+        "",
+        f"The pieces below use `{DEFAULT_CKPT}`.",
+        *cost_breakdown(model, model_cfg, obs, params_env, repeats),
+        "",
+        *eval_times(),
+    ]
     body = "\n".join(lines)
     print(body)
     if not quick:
