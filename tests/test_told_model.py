@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -13,11 +14,14 @@ import pytest
 from raytold_jax.env import EnvParams, reset, step
 from raytold_jax.planner.config import VALUE_HEADS
 from raytold_jax.told import (
+    MODEL_PRESETS,
     TOLDConfig,
     encode,
     init_agent,
     init_params,
     latent_step,
+    load_params,
+    model_config_of,
     policy_mean,
     policy_sample,
     predict_reward,
@@ -291,3 +295,16 @@ def test_view_loss_reaches_the_encoder_only_when_asked(env_obs, helpers):
     assert change(plain, trained, "encoder") > 1e-2
     assert change(plain, kept_out, "encoder") < 1e-5
     assert change(plain, trained, "q") > 1e-2 and change(plain, kept_out, "q") > 1e-2
+
+
+def test_the_preset_is_found_from_shapes_with_the_head_count_of_the_parameters():
+    """model_config_of reads num_q from the stacked Q heads: a ``cpu`` model trained with
+    Table I's 5 heads (the shipped simulator model) is the ``cpu`` preset with num_q = 5."""
+    for name, preset in MODEL_PRESETS.items():
+        for heads in (preset.num_q, 5, 3):
+            cfg = dataclasses.replace(preset, num_q=heads)
+            shapes = jax.eval_shape(init_params, jax.random.PRNGKey(0), cfg)
+            assert model_config_of(shapes) == cfg, (name, heads)
+    shipped, stored = load_params(Path(__file__).parents[1] / "checkpoints" / "raytold_cpu_sim")
+    assert model_config_of(shipped) == stored
+    assert stored.num_q == 5 and stored.hidden_dim == MODEL_PRESETS["cpu"].hidden_dim

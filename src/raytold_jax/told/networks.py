@@ -15,6 +15,7 @@ ends in ``_n`` take normalised actions and are what the training losses use.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 
@@ -130,10 +131,17 @@ def check_params(params: Params, cfg: TOLDConfig) -> None:
 
 def model_config_of(params: Params) -> TOLDConfig:
     """The model preset (``MODEL_PRESETS``: paper, cpu, smoke) whose structure and shapes
-    ``params`` has. Raises ``ValueError`` when none fits (a custom config has to be passed
-    explicitly). Works on tracers too. Shapes cannot tell activations apart, but the presets
-    differ in their sizes, so each preset's parameters match only their own preset."""
-    for cfg in MODEL_PRESETS.values():
+    ``params`` has, with ``num_q`` taken from the number of stacked Q heads (so a ``cpu`` model
+    trained with Table I's 5 heads is found too). Raises ``ValueError`` when none fits (a custom
+    config has to be passed explicitly). Works on tracers too. Shapes cannot tell activations
+    apart, but the presets differ in their sizes, so each preset's parameters match only their
+    own preset; ``load_params`` returns the config a checkpoint was trained with."""
+    q_leaves = jax.tree.leaves(params.get("q", {})) if isinstance(params, dict) else []
+    heads = jnp.shape(q_leaves[0])[0] if q_leaves and jnp.ndim(q_leaves[0]) > 0 else None
+    for preset in MODEL_PRESETS.values():
+        cfg = preset
+        if heads is not None and heads != preset.num_q and heads >= 2:
+            cfg = dataclasses.replace(preset, num_q=heads)
         try:
             check_params(params, cfg)
         except ValueError:
