@@ -39,7 +39,7 @@ def stopping_after(chunks: int | None, monkeypatch) -> list:
     return calls
 
 
-def test_a_stopped_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
+def test_a_stopped_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch, capsys):
     whole = runner.run_episodes(PLAN, None, SEEDS, PARAMS, horizon=5, progress=False)
     # Far enough in that finished episodes were gathered into a smaller batch before the stop.
     assert whole["steps"].min() < 50 < whole["steps"].max()
@@ -59,6 +59,7 @@ def test_a_stopped_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch
         PLAN, None, SEEDS, PARAMS, horizon=5, progress=False, resume_file=saved, save_every_s=0
     )
     assert calls == [50]  # only the chunk that the stopped run had not made
+    assert "episodes" not in capsys.readouterr().err  # progress=False draws no bar, resumed or not
     assert not saved.exists()  # removed once the run is whole
     for key in EPISODE_KEYS:
         np.testing.assert_array_equal(resumed[key], whole[key])

@@ -122,17 +122,17 @@ class RunProgress:
     recorded: np.ndarray
 
 
-def _save_run_state(path: Path, arrays: Any, progress: RunProgress) -> None:
-    """Write the device arrays ``arrays`` (a pytree) and the host bookkeeping ``progress`` of a
+def _save_run_state(path: Path, arrays: Any, tally: RunProgress) -> None:
+    """Write the device arrays ``arrays`` (a pytree) and the host bookkeeping ``tally`` of a
     run to ``path`` (.npz), whole or not at all."""
     named = {f"leaf_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(arrays))}
-    named |= {f"stat_{key}": value for key, value in progress.stats.items()}
+    named |= {f"stat_{key}": value for key, value in tally.stats.items()}
     named |= {
-        "t": progress.t,
-        "elapsed": progress.elapsed,
-        "index": progress.index,
-        "flags": progress.flags,
-        "recorded": progress.recorded,
+        "t": tally.t,
+        "elapsed": tally.elapsed,
+        "index": tally.index,
+        "flags": tally.flags,
+        "recorded": tally.recorded,
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -147,7 +147,7 @@ def _save_run_state(path: Path, arrays: Any, progress: RunProgress) -> None:
 def _load_run_state(
     path: Path, arrays: Any, stats: dict[str, np.ndarray]
 ) -> tuple[Any, RunProgress]:
-    """The saved ``(arrays, progress)`` of ``_save_run_state``, the arrays in the structure of the
+    """The saved ``(arrays, tally)`` of ``_save_run_state``, the arrays in the structure of the
     fresh run's ``arrays`` (their batch may since have been compacted); a file that does not
     fit this run is refused."""
     leaves, treedef = jax.tree.flatten(arrays)
@@ -177,7 +177,7 @@ def _load_run_state(
         if not fits:
             raise refused
         restored = treedef.unflatten([jnp.asarray(saved[name]) for name in names])
-        progress = RunProgress(
+        tally = RunProgress(
             t=int(saved["t"]),
             elapsed=float(saved["elapsed"]),
             index=saved["index"],
@@ -185,7 +185,7 @@ def _load_run_state(
             stats={key: saved[f"stat_{key}"] for key in stats},
             recorded=saved["recorded"],
         )
-    return restored, progress
+    return restored, tally
 
 
 def run_episodes(
@@ -252,7 +252,7 @@ def run_episodes(
     # one, rounded up to a multiple of the devices) so that stragglers do not keep every finished
     # episode computing; each new size compiles once. Recording keeps the full batch so that
     # traces stay aligned.
-    progress = RunProgress(
+    tally = RunProgress(
         t=0,
         elapsed=0.0,
         index=np.arange(n),
@@ -264,10 +264,10 @@ def run_episodes(
     if record and resume_file is not None:
         raise ValueError("run_episodes: a recording run cannot be resumed (resume_file)")
     if resume_file is not None and Path(resume_file).exists():
-        (carry, keys), progress = _load_run_state(resume_file, (carry, keys), progress.stats)
+        (carry, keys), tally = _load_run_state(resume_file, (carry, keys), tally.stats)
         carry, keys = placed((carry, keys))
-    t, index = progress.t, progress.index
-    final_flags, final_stats, recorded = progress.flags, progress.stats, progress.recorded
+    t, index = tally.t, tally.index
+    final_flags, final_stats, recorded = tally.flags, tally.stats, tally.recorded
     start = last_save = time.perf_counter()
     with progress_bar(n, desc=desc, unit="ep", disable=not progress, leave=False) as bar:
         bar.n = int(recorded.sum())
@@ -299,11 +299,11 @@ def run_episodes(
             now = time.perf_counter()
             if resume_file is not None and now - last_save >= save_every_s:
                 saved = RunProgress(
-                    t, progress.elapsed + now - start, index, final_flags, final_stats, recorded
+                    t, tally.elapsed + now - start, index, final_flags, final_stats, recorded
                 )
                 _save_run_state(resume_file, (carry, keys), saved)
                 last_save = now
-    wall = progress.elapsed + time.perf_counter() - start
+    wall = tally.elapsed + time.perf_counter() - start
     if resume_file is not None and Path(resume_file).exists():
         os.remove(resume_file)
     outcome_flags, stats = final_flags, final_stats
