@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from raytold_jax.env import EnvParams  # noqa: E402
-from raytold_jax.evaluate.cli import build_method  # noqa: E402
+from raytold_jax.evaluate.cli import build_method, default_alpha  # noqa: E402
 from raytold_jax.evaluate.runner import closed_loop_trace  # noqa: E402
 from raytold_jax.evaluate.suites import parse_seeds  # noqa: E402
 from raytold_jax.planner import PERCEPTIONS  # noqa: E402
@@ -32,6 +32,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--max-points", type=int, default=2500)
     parser.add_argument("--ckpt", default=None)
+    parser.add_argument(
+        "--alpha", type=float, default=None, help="RAY-TOLD's α (default: the regime's shipped α)"
+    )
     parser.add_argument("--perception", default="simulator", choices=PERCEPTIONS)
     parser.add_argument("--out", default="docs/tsne.png")
     args = parser.parse_args()
@@ -40,7 +43,8 @@ def main() -> None:
     except ImportError:
         raise SystemExit("plot_tsne needs scikit-learn: pip install -e '.[viz]'") from None
     params = EnvParams()
-    method = build_method("raytold", 0.1, args.ckpt, perception=args.perception)
+    alpha = default_alpha("raytold", args.perception) if args.alpha is None else args.alpha
+    method = build_method("raytold", alpha, args.ckpt, perception=args.perception)
     trace = closed_loop_trace(
         method.plan,
         method.params,
@@ -63,7 +67,8 @@ def main() -> None:
         embedded[:, 0], embedded[:, 1], c=shown, cmap="RdYlBu", s=6, vmin=0, vmax=1.5
     )
     fig.colorbar(points, ax=ax, label="distance to nearest obstacle surface (m, clipped at 1.5)")
-    ax.set_title(f"t-SNE of z_t ({len(pick)} states, RAY-TOLD α=0.1, {args.perception} regime)")
+    title = f"t-SNE of z_t ({len(pick)} states, RAY-TOLD α={alpha:g}, {args.perception} regime)"
+    ax.set_title(title)
     ax.set_xticks([])
     ax.set_yticks([])
     fig.tight_layout()
