@@ -5,7 +5,8 @@ from __future__ import annotations
 import io
 import re
 
-from raytold_jax.progress import PLAIN_LINES, progress_bar
+import raytold_jax.progress as progress
+from raytold_jax.progress import PLAIN_LINES, PLAIN_SECONDS, progress_bar
 
 
 class TerminalStream(io.StringIO):
@@ -76,3 +77,19 @@ def test_disabled_bar_writes_nothing():
     with progress_bar(100, file=log, disable=True) as bar:
         bar.update(100)
     assert log.getvalue() == ""
+
+
+def test_a_bar_that_does_not_move_still_writes_a_line_a_minute(monkeypatch):
+    """A large evaluation refreshes after every chunk for many minutes before its first
+    episode ends; the log gets a line (with the postfix's step) every PLAIN_SECONDS."""
+    now = [0.0]
+    monkeypatch.setattr(progress.time, "monotonic", lambda: now[0])
+    log = io.StringIO()
+    bar = progress_bar(1000, desc="large", unit="ep", file=log, leave=False)
+    for step in range(10, 310, 10):  # a chunk every 20 s, no episode finished
+        now[0] += 20.0
+        bar.set_postfix(step=step)
+    lines = lines_of(log.getvalue())
+    assert len(lines) == 1 + int(30 * 20.0 // PLAIN_SECONDS)  # the first, then one a minute
+    assert "step=30" in lines[1] and all(" 0/1000 " in line for line in lines)
+    bar.close()

@@ -3,29 +3,36 @@
 On a terminal, tqdm redraws one line in place with carriage returns. Written to a log file or a
 CI console, every redraw becomes a frame of its own, and a long run floods the log. ``progress_bar``
 keeps tqdm's live bar where the stream is a TTY and, anywhere else, prints a plain ASCII line every
-``1 / PLAIN_LINES`` of the total and once at the end, with no carriage returns.
+``1 / PLAIN_LINES`` of the total, at least every ``PLAIN_SECONDS`` while the bar is refreshed
+(a 1 000-scenario evaluation can run half an hour before its first episode ends), and once at
+the end, with no carriage returns.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from typing import IO, Any
 
 from tqdm import tqdm
 
 # Lines a bar writes off a terminal over its whole total (one every 5%), besides the first one.
 PLAIN_LINES = 20
+# ... and at least one line per this many seconds of a bar that is refreshed without moving on.
+PLAIN_SECONDS = 60.0
 
 
 class PlainLineBar(tqdm):
     """A tqdm bar that writes whole lines (``"...\\n"``, never ``"\\r"``) and at most one per
-    ``total / PLAIN_LINES`` units of progress, plus the first and the last.
+    ``total / PLAIN_LINES`` units of progress, or per ``PLAIN_SECONDS`` of refreshes that do not
+    move it, plus the first and the last.
 
     Every way tqdm redraws (``update``, ``refresh``, ``set_postfix``, ``close``) goes through
     ``display``, which is where the lines are thinned out.
     """
 
     _printed_n: float | None = None  # progress (in units) at the last line written
+    _printed_at: float = 0.0  # time.monotonic() of the last line written
 
     @property
     def _units_per_line(self) -> float:
@@ -33,7 +40,8 @@ class PlainLineBar(tqdm):
 
     def display(self, msg: str | None = None, pos: int | None = None) -> bool:
         """Write the bar as one line if it has moved on by ``_units_per_line`` since the last
-        line, or reached its total. ``msg`` (tqdm's way of clearing a bar) writes nothing."""
+        line, reached its total, or last wrote ``PLAIN_SECONDS`` ago. ``msg`` (tqdm's way of
+        clearing a bar) writes nothing."""
         if msg is not None:
             return False  # returning False also stops close() writing its clearing "\r"
         finished = bool(self.total) and self.n >= self.total
@@ -41,6 +49,7 @@ class PlainLineBar(tqdm):
             self._printed_n is None
             or self.n - self._printed_n >= self._units_per_line
             or (finished and self.n != self._printed_n)
+            or time.monotonic() - self._printed_at >= PLAIN_SECONDS
         )
         if due:
             self._write_line()
@@ -57,6 +66,7 @@ class PlainLineBar(tqdm):
         self.fp.write(f"{self}\n")
         self.fp.flush()
         self._printed_n = self.n
+        self._printed_at = time.monotonic()
 
 
 def progress_bar(
