@@ -18,7 +18,7 @@ from pathlib import Path
 import jax
 
 from raytold_jax.env import EnvParams, reset
-from raytold_jax.evaluate.cli import DEFAULT_CKPT, DEFAULT_CKPTS, SHIPPED_ALPHA
+from raytold_jax.evaluate.cli import DEFAULT_CKPTS, SHIPPED_ALPHA
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
 from raytold_jax.planner.latent import policy_sequence, terminal_value
@@ -219,10 +219,10 @@ def main() -> None:
             *verdicts,
         ],
     )
-    model, model_cfg = load_params(DEFAULT_CKPT)  # the pieces of the paper regime's plan
+    model, model_cfg = models["simulator"]  # the pieces of the paper regime's plan
     lines += [
         "",
-        f"The pieces below use `{DEFAULT_CKPT}`.",
+        f"The pieces below use `{DEFAULT_CKPTS['simulator']}`.",
         *cost_breakdown(model, model_cfg, obs, params_env, repeats),
         "",
         *eval_times(),
