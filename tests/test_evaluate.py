@@ -52,6 +52,42 @@ def test_summarize_rejects_unknown_outcomes():
         summarize(episodes)
 
 
+def test_summarize_leaves_out_episodes_without_obstacles():
+    episodes = hand_made_episodes()
+    episodes["min_clearance"] = np.array([0.5, np.inf, 0.3, np.inf, 0.9])
+    episodes["mean_clearance"] = np.array([1.0, np.inf, 0.8, np.inf, 1.5])
+    m = summarize(episodes)
+    assert m["episodes_without_obstacles"] == 2
+    assert m["safety_margin"] == pytest.approx(np.mean([0.5, 0.3, 0.9]))
+    assert m["mean_clearance"] == pytest.approx(np.mean([1.0, 0.8, 1.5]))
+    assert "episodes_without_obstacles" not in summarize(hand_made_episodes())
+    episodes["min_clearance"] = episodes["mean_clearance"] = np.full(5, np.inf)
+    m = summarize(episodes)
+    assert m["safety_margin"] is None and m["mean_clearance"] is None
+    episodes["min_clearance"] = np.array([0.5, np.nan, 0.3, 1.0, 0.9])
+    with pytest.raises(ValueError, match=r"NaN clearance in episodes \[1\]"):
+        summarize(episodes)
+
+
+def test_an_arena_without_obstacles_gives_strict_json_and_a_table(tmp_path):
+    from raytold_jax.evaluate.cli import Method, evaluate
+
+    params = EnvParams(n_obstacles_min=0, n_obstacles_max=0, max_steps=20)
+    cfg = PlannerConfig(num_samples=16, horizon=5, iterations=1)
+    method = Method("mppi", "MPPI (tiny)", make_plan(cfg, params), None, cfg, None)
+    result = evaluate(method, [0, 1], tmp_path, params, partial_root=None)
+    assert result["metrics"]["safety_margin"] is None
+    assert result["metrics"]["episodes_without_obstacles"] == 2
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    saved = json.loads((tmp_path / "mppi.json").read_text(), parse_constant=refuse)
+    assert saved["episodes"]["min_clearance"] == [None, None]
+    row = next(line for line in (tmp_path / "table.md").read_text().splitlines() if "tiny" in line)
+    assert "| - |" in row and "inf" not in row
+
+
 def test_wilson_interval_known_values():
     low, high = wilson_interval(5, 10)
     assert low == pytest.approx(0.2366, abs=1e-4) and high == pytest.approx(0.7634, abs=1e-4)

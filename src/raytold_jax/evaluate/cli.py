@@ -19,7 +19,7 @@ from raytold_jax.env import EnvParams, reset
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.sharded import EPISODE_KEYS, run_episodes_everywhere
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
-from raytold_jax.evaluate.table import write_table
+from raytold_jax.evaluate.table import format_margin, write_table
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
 from raytold_jax.reproducibility import PINNED_XLA_FLAGS, pin_xla_cpu, provenance
 
@@ -233,11 +233,15 @@ def evaluate(
         "ckpt": method.ckpt,
         "provenance": record,
         "metrics": metrics,
-        "episodes": {key: np.asarray(episodes[key]).tolist() for key in EPISODE_KEYS},
+        # An episode without obstacles has clearance +inf, which JSON cannot hold: null.
+        "episodes": {
+            key: [None if v in (np.inf, -np.inf) else v for v in np.asarray(episodes[key]).tolist()]
+            for key in EPISODE_KEYS
+        },
     }
     if is_main_process():
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1))
+        (out_dir / f"{method.name}.json").write_text(json.dumps(result, indent=1, allow_nan=False))
         write_table(out_dir, reference)
     if resume_file is not None:  # the row is written: its saved state has done its job
         resume_file.unlink(missing_ok=True)
@@ -340,7 +344,8 @@ def main(argv: list[str] | None = None) -> None:
         f"success {100 * m['success']['rate']:.1f}% "
         f"{[round(100 * x, 1) for x in m['success']['ci95']]}, collision "
         f"{100 * m['collision']['rate']:.1f}%, timeout {100 * m['timeout']['rate']:.1f}%, "
-        f"safety margin {m['safety_margin']:.2f} m, plan {m['plan_ms_single_env']:.1f} ms/step "
+        f"safety margin {format_margin(m['safety_margin'])}, "
+        f"plan {m['plan_ms_single_env']:.1f} ms/step "
         f"-> {folder / (method.name + '.json')}"
     )
     print((folder / "table.md").read_text())

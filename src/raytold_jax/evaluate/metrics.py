@@ -18,6 +18,11 @@ def summarize(episodes: dict[str, Any], dt: float = 0.1) -> dict[str, Any]:
     safety_margin: mean over episodes of the episode's minimum distance to an obstacle surface (m);
     mean_clearance: mean over episodes of the time-averaged clearance (m); time_to_goal (s) and
     path_length (m) are averaged over successful episodes only (None without any).
+
+    An episode without any active obstacle has no surface to be near (its clearances are +inf):
+    the two clearance means leave it out and ``episodes_without_obstacles`` counts it (the
+    field is present only when nonzero; both means are None when no episode had obstacles).
+    A NaN clearance is a bug upstream and raises ``ValueError``.
     """
     outcome = np.asarray(episodes["outcome"])
     n = len(outcome)
@@ -34,8 +39,16 @@ def summarize(episodes: dict[str, Any], dt: float = 0.1) -> dict[str, Any]:
     success = outcome == "success"
     steps = np.asarray(episodes["steps"], float)
     path = np.asarray(episodes["path_length"], float)
-    metrics["safety_margin"] = float(np.mean(episodes["min_clearance"]))
-    metrics["mean_clearance"] = float(np.mean(episodes["mean_clearance"]))
+    min_clearance = np.asarray(episodes["min_clearance"], float)
+    mean_clearance = np.asarray(episodes["mean_clearance"], float)
+    if np.isnan(min_clearance).any() or np.isnan(mean_clearance).any():
+        bad = np.flatnonzero(np.isnan(min_clearance) | np.isnan(mean_clearance))
+        raise ValueError(f"summarize: NaN clearance in episodes {bad[:5].tolist()} (first 5)")
+    with_obstacles = np.isfinite(min_clearance)
+    if not with_obstacles.all():
+        metrics["episodes_without_obstacles"] = int(np.sum(~with_obstacles))
+    for name, values in (("safety_margin", min_clearance), ("mean_clearance", mean_clearance)):
+        metrics[name] = float(np.mean(values[with_obstacles])) if with_obstacles.any() else None
     metrics["time_to_goal"] = float(np.mean(steps[success]) * dt) if success.any() else None
     metrics["path_length"] = float(np.mean(path[success])) if success.any() else None
     return metrics

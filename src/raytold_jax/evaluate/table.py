@@ -44,8 +44,13 @@ def _rate(metrics: dict, key: str) -> str:
     return format_rate(metrics[key]["rate"], metrics[key]["ci95"])
 
 
-def _improvement(value: float, base: float, lower_is_better: bool = False) -> str:
-    if base == 0:
+def format_margin(metres: float | None) -> str:
+    """A clearance in metres, or "-" where no episode had an obstacle (``summarize`` gives None)."""
+    return "-" if metres is None else f"{metres:.2f} m"
+
+
+def _improvement(value: float | None, base: float | None, lower_is_better: bool = False) -> str:
+    if value is None or base is None or base == 0:
         return "n/a"
     change = (base - value) / base if lower_is_better else (value - base) / base
     return f"{100 * change:+.2f}%"
@@ -109,7 +114,7 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
             )
         rows.append(
             f"| {label} | {_rate(m, 'success')} | {imp_s} | "
-            f"{_rate(m, 'collision')} | {imp_c} | {m['safety_margin']:.2f} m | {imp_m} | "
+            f"{_rate(m, 'collision')} | {imp_c} | {format_margin(m['safety_margin'])} | {imp_m} | "
             f"{_rate(m, 'out_of_bounds')} | {_rate(m, 'timeout')} | {p_text} | {m['episodes']} |"
         )
     note = (

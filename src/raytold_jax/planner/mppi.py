@@ -150,7 +150,8 @@ def rollout(
     (inflated by ``cfg.inflation``) predicted to that step; leaving the arena scores as a
     collision (d_obs = 0). Failures are absorbing: from the first failing step the ego stays where
     it is and every later step scores as that step, which is scored at zero speed and without
-    the goal bonus.
+    the goal bonus. Unlike the env's d_obs (a LiDAR range, >= 0), this one is negative inside a
+    disc, which deepens a crash step's side penalty (docs/known_limits.md).
 
     Returns (discounted return over H (K,), final ego (K, 4), failed (K,), failing step's
     reward (K,)).
