@@ -223,7 +223,10 @@ def run_episodes(
     Returns numpy arrays keyed ``seed``, ``outcome`` (names from OUTCOMES), ``steps``,
     ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` and, with
     ``record``, ``ego`` (T, N, 4), ``obstacles`` (T, N, slots, 2), ``active`` (N, slots),
-    ``start_obstacles`` (N, slots, 2) and ``live`` (T, N).
+    ``start_obstacles`` (N, slots, 2) and ``live`` (T, N). The clearances (m, to the nearest
+    active obstacle's surface) are taken after each step, not at the start state (at least
+    1.5 m away by construction); they are signed, so a collision step that ends inside a disc
+    gives a negative minimum, and +inf in an episode without obstacles.
     """
     env_params = env_params or EnvParams()
     keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon, perception)
