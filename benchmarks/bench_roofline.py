@@ -579,8 +579,8 @@ def compile_cache_runs() -> dict:
 
 
 def pysf_rate() -> tuple[float | None, str]:
-    """pysocialforce's env-steps/s (no obstacles, one core), timed here when it imports, else as
-    recorded by `make bench-env` in BENCHMARKS.md."""
+    """pysocialforce's env-steps/s (no obstacles, one core) as `make bench-env` last recorded it
+    in BENCHMARKS.md (so timed under that run's load), or None when it has no record."""
     text = BENCHMARKS_MD.read_text() if BENCHMARKS_MD.exists() else ""
     found = re.search(r"\| pysocialforce, no obstacles \| ([\d ]+) \|", text)
     if found:
