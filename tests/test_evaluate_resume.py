@@ -163,3 +163,16 @@ def test_the_fingerprint_sees_settings_and_model_files(tmp_path):
     assert base != run_fingerprint({"alpha": 0.1, "seeds": [1, 2]}, None)
     (ckpt / "weights").write_bytes(b"\x00\x02")
     assert base != run_fingerprint({"alpha": 0.1, "seeds": [1, 2]}, ckpt)
+
+
+def test_a_save_removes_what_a_save_killed_while_writing_left(tmp_path):
+    saved = tmp_path / "state.npz"
+    left = tmp_path / "state.npzk3x9_q.tmp"  # as tempfile.mkstemp names them
+    left.write_bytes(b"PK\x03\x04 cut short")
+    other = tmp_path / "other.npzab12.tmp"  # another run's: not this save's to remove
+    other.write_bytes(b"")
+    progress = runner.RunProgress(
+        3, 1.0, np.arange(2), np.zeros((2, 4), bool), {"steps": np.zeros(2)}, np.zeros(2, bool)
+    )
+    runner._save_run_state(saved, [0, 1], (np.ones(2),), progress)
+    assert saved.exists() and not left.exists() and other.exists()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import glob
 import os
 import tempfile
 import time
@@ -124,7 +125,9 @@ class RunProgress:
 
 def _save_run_state(path: Path, seeds: Sequence[int], arrays: Any, tally: RunProgress) -> None:
     """Write the device arrays ``arrays`` (a pytree) and the host bookkeeping ``tally`` of a
-    run over ``seeds`` to ``path`` (.npz), whole or not at all."""
+    run over ``seeds`` to ``path`` (.npz), whole or not at all. A temporary file that an earlier
+    save of this state left behind (killed while writing) is removed once this one is in place:
+    one process writes a run's state (``evaluate`` resumes single-process runs only)."""
     named = {f"leaf_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(arrays))}
     named["seeds"] = np.asarray(seeds, np.int64)
     named |= {f"stat_{key}": value for key, value in tally.stats.items()}
@@ -143,6 +146,8 @@ def _save_run_state(path: Path, seeds: Sequence[int], arrays: Any, tally: RunPro
         f.flush()
         os.fsync(f.fileno())
     os.replace(partial, path)
+    for stale in path.parent.glob(f"{glob.escape(path.name)}*.tmp"):
+        stale.unlink(missing_ok=True)
 
 
 def _load_run_state(
