@@ -95,8 +95,9 @@ def batched_arenas(params: EnvParams, n: int, seed: int = 0):
     return states, actions
 
 
-def full_step_fns(params: EnvParams, states, actions) -> tuple[Callable, Callable, Callable]:
-    """(one step per call, SCAN_STEPS steps per call, the un-jitted one-step function)."""
+def full_step_fns(params: EnvParams, states, actions) -> tuple[Callable, Callable]:
+    """The 256-env step, un-jitted: (one step per call, SCAN_STEPS steps per call in a
+    ``lax.scan``), each taking ``(key, states)``."""
     vstep = jax.vmap(step, in_axes=(0, 0, 0, None))
     n = actions.shape[0]
 
@@ -114,7 +115,7 @@ def full_step_fns(params: EnvParams, states, actions) -> tuple[Callable, Callabl
         init = (states, obs0, jnp.zeros(n), jnp.zeros(n, bool))
         return jax.lax.scan(body, init, jax.random.split(key, SCAN_STEPS))[0]
 
-    return jax.jit(one), jax.jit(many), one
+    return one, many
 
 
 def scan_fns(params: EnvParams, states) -> tuple[Callable, Callable]:
@@ -157,6 +158,21 @@ def batched_crowd_step(params: EnvParams, states) -> tuple[Callable, tuple]:
     return crowd, (keys, states.obstacle_pos, states.obstacle_vel, states.waypoints)
 
 
+def scanned_crowd_steps(params: EnvParams, states) -> tuple[Callable, tuple]:
+    """SCAN_STEPS social-force steps of the batch ``states`` in one ``lax.scan``, each step
+    fed the last one's positions, velocities and waypoints: ``(fn, args)``, un-jitted."""
+    crowd, (_, *start) = batched_crowd_step(params, states)
+    n = states.active.shape[0]
+
+    def run(key, pos, vel, wp):
+        def body(carry, k):
+            return crowd(jax.random.split(k, n), *carry), None
+
+        return jax.lax.scan(body, (pos, vel, wp), jax.random.split(key, SCAN_STEPS))[0]
+
+    return run, (jax.random.PRNGKey(0), *start)
+
+
 def crowd_fns(params: EnvParams, states, scene: int) -> dict[str, tuple[Callable, int]]:
     """The crowd step: name -> (call, env-steps per call)."""
     s = jax.tree.map(lambda x: x[scene], states)
@@ -185,31 +201,16 @@ def crowd_fns(params: EnvParams, states, scene: int) -> dict[str, tuple[Callable
         return jax.lax.scan(body, init, jax.random.split(key, SINGLE_SCAN_STEPS))[0]
 
     run_single = jax.jit(run_single)
-    vcrowd = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
-    n = states.active.shape[0]
-
-    def run_batch(key):
-        def body(carry, k):
-            pos, vel, wp = carry
-            out = vcrowd(
-                jax.random.split(k, n),
-                pos,
-                vel,
-                states.obstacle_pref_speed,
-                wp,
-                states.active,
-                params,
-            )
-            return out, None
-
-        init = (states.obstacle_pos, states.obstacle_vel, states.waypoints)
-        return jax.lax.scan(body, init, jax.random.split(key, SCAN_STEPS))[0]
-
+    run_batch, (_, *start) = scanned_crowd_steps(params, states)
     run_batch = jax.jit(run_batch)
+    n = states.active.shape[0]
     return {
         "jax_single_call": (single_call, 1),
         "jax_single_scan": (lambda: jax.block_until_ready(run_single(key)), SINGLE_SCAN_STEPS),
-        "jax_batch_scan": (lambda: jax.block_until_ready(run_batch(key)), n * SCAN_STEPS),
+        "jax_batch_scan": (
+            lambda: jax.block_until_ready(run_batch(key, *start)),
+            n * SCAN_STEPS,
+        ),
     }
 
 
@@ -322,7 +323,8 @@ def main() -> None:
     scene = int(jnp.argmax(jnp.sum(states.active, axis=1)))  # the most crowded arena (60 active)
     key = jax.random.PRNGKey(0)
 
-    one, many, one_raw = full_step_fns(params, states, actions)
+    one_raw, many_raw = full_step_fns(params, states, actions)
+    one, many = jax.jit(one_raw), jax.jit(many_raw)
     rays_one, rays_many = scan_fns(params, states)
     origin = states.ego[:, :2]
 

@@ -362,7 +362,14 @@ def roofline_planner():
 
 def pieces() -> tuple[dict, dict, dict]:
     """name -> (fn, args, per-use count, note); plus the full plans and the train pieces."""
-    from bench_env import batched_arenas, batched_crowd_step, full_step_fns, scan_fns
+    from bench_env import (
+        SCAN_STEPS,
+        batched_arenas,
+        batched_crowd_step,
+        full_step_fns,
+        scan_fns,
+        scanned_crowd_steps,
+    )
 
     from raytold_jax.env import EnvParams, reset
     from raytold_jax.evaluate.cli import DEFAULT_CKPT
@@ -376,7 +383,7 @@ def pieces() -> tuple[dict, dict, dict]:
     params_env = EnvParams()
     n_envs = 256
     states, actions = batched_arenas(params_env, n_envs)
-    _, _, step_raw = full_step_fns(params_env, states, actions)
+    step_raw, steps_raw = full_step_fns(params_env, states, actions)
     rays_one, _ = scan_fns(params_env, states)
     crowd, crowd_args = batched_crowd_step(params_env, states)
     key = jax.random.PRNGKey(0)
@@ -410,6 +417,13 @@ def pieces() -> tuple[dict, dict, dict]:
             n_envs,
             "env-steps",
         ),
+        # What `make bench-env`'s headline rate and training run: no dispatch between steps.
+        f"{SCAN_STEPS} env steps in `lax.scan`, {n_envs} envs": (
+            steps_raw,
+            (key, states),
+            n_envs * SCAN_STEPS,
+            "env-steps",
+        ),
         f"LiDAR scan, {n_envs} envs (`vmap(cast_rays)`)": (
             rays_one,
             (states.ego[:, :2],),
@@ -420,6 +434,11 @@ def pieces() -> tuple[dict, dict, dict]:
             crowd,
             crowd_args,
             n_envs,
+            "env-steps",
+        ),
+        f"{SCAN_STEPS} social-force steps in `lax.scan`, {n_envs} envs": (
+            *scanned_crowd_steps(params_env, states),
+            n_envs * SCAN_STEPS,
             "env-steps",
         ),
         f"MPPI rollout, K = {k}, H = {cfg.horizon}": (
@@ -619,7 +638,7 @@ def main() -> None:
     for name, (fn, args) in raw.items():
         costs[name] = cost(fn, *args)
     jax.clear_caches()  # drop the unrolled programs: the timed ones are the ordinary ones
-    step_name = next(n for n in raw if n.startswith("env step"))
+    step_name = next(n for n in raw if n.startswith("env step,"))
     env_step_fn, env_step_args = raw[step_name]
     profile_calls = 5 if quick else 20
     value_fn, value_args = raw[next(n for n in raw if "fused value pass" in n)]
@@ -828,10 +847,16 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
     rt, mp = t("RAY-TOLD plan"), t("MPPI plan")
     value_c, value_t = c("fused value pass"), t("fused value pass")
     value_frac = value_c["flops"] / value_t / mm_peak
-    step_rate = 256 / t("env step")
-    step_bound_rate = 256 / b("env step")
-    crowd_rate = 256 / t("social force")
-    crowd_bound_rate = 256 / b("social force")
+
+    def env_steps(fragment: str) -> int:
+        return uses[name_of(fragment)][0]
+
+    # The env goals are judged on the scanned steps, as `make bench-env` and training run them.
+    step_rate = env_steps("env steps in") / t("env steps in")
+    step_bound_rate = env_steps("env steps in") / b("env steps in")
+    single_step_rate = env_steps("env step,") / t("env step,")
+    crowd_rate = env_steps("social-force steps in") / t("social-force steps in")
+    crowd_bound_rate = env_steps("social-force steps in") / b("social-force steps in")
     cores = os.cpu_count() or 1
 
     def verdict(ok: bool) -> str:
@@ -842,7 +867,7 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
         its compute term alone (the strict bound: XLA's bytes accessed include cache hits)."""
         name = name_of(fragment)
         mb = costs[name]["bytes"] / 1e6
-        strict_rate = 256 / compute_of[name]
+        strict_rate = env_steps(fragment) / compute_of[name]
         at_bound = f"{fmt_rate(bound_rate)} env-steps/s at this run's roofline bound"
         strict = (
             f"; its arithmetic alone, at the compute ceilings, would allow "
@@ -851,7 +876,8 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
         if binds_of[name] == "bandwidth ceiling (bytes)" and bound_rate < goal_rate:
             return (
                 f"{at_bound}, set by the bandwidth ceiling: the compiled step moves {mb:.3g} MB "
-                f"(XLA's bytes accessed, some of them from cache) per 256 env-steps, and at "
+                f"(XLA's bytes accessed, some of them from cache) per {env_steps(fragment)} "
+                "env-steps, and at "
                 f"{bw_peak / 1e9:.3g} GB/s that allows {bound_rate / goal_rate:.0%} of the goal; "
                 f"the step runs at {b(fragment) / t(fragment):.0%} of that bound{strict}. The "
                 "goal needs fewer bytes per step (fewer, larger fusions), not faster arithmetic"
@@ -921,18 +947,24 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
             "activations, softmax, layout copies: the table above)."
         ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
-        f"{verdict(step_rate >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} measured, under the "
-        f"load above; {within_bound('env step', step_bound_rate, GOAL_STEP_RATE)}).",
+        f"{verdict(step_rate >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} measured in a "
+        f"{env_steps('env steps in') // 256}-step `lax.scan`, {fmt_rate(single_step_rate)} one "
+        "step per call, under the load above; "
+        f"{within_bound('env steps in', step_bound_rate, GOAL_STEP_RATE)}).",
     ]
     if peer:
         per_core = crowd_rate / cores / peer
         goals.append(
             f"- Social force ≥ {GOAL_PEER_RATIO:.0f}x pysocialforce per core: "
             f"{verdict(per_core >= GOAL_PEER_RATIO)} ({per_core:.0f}x: our {fmt_rate(crowd_rate)} "
-            f"env-steps/s over {cores} cores against pysocialforce's {fmt_rate(peer)} on one, "
+            f"env-steps/s in a `lax.scan`, over {cores} cores, against pysocialforce's "
+            f"{fmt_rate(peer)} on one, "
             f"{peer_source}, so measured under another load; at the roofline bound ours would "
             f"be {crowd_bound_rate / cores / peer:.0f}x: "
-            f"{within_bound('social force', crowd_bound_rate, GOAL_PEER_RATIO * cores * peer)})."
+            + within_bound(
+                "social-force steps in", crowd_bound_rate, GOAL_PEER_RATIO * cores * peer
+            )
+            + ")."
         )
     compile_rows = [[name, f"{s:.1f} s"] for name, s in compiles.items()]
     lines = section_preamble(
@@ -971,7 +1003,7 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
             "### Where the env step's time goes",
             "",
             step_profile_text(
-                step_kernels, kernel_time, c("env step")["bytes"], t("env step"), bw_peak
+                step_kernels, kernel_time, c("env step,")["bytes"], t("env step,"), bw_peak
             ),
             "",
             markdown_table(
