@@ -7,8 +7,9 @@ project's dependencies (no install step, no network):
 
 In order, within ``--budget-s`` seconds of wall time:
   1. the plan step at the paper's 256 envs x K = 256 samples (H = 30, M = 3): one jitted,
-     vmapped call planning every env, for MPPI and for RAY-TOLD (alpha = 0.1) with the shipped
-     model (``checkpoints/raytold_cpu``) where it is in the tree; the paper claims 50 Hz;
+     vmapped call planning every env, for MPPI and for RAY-TOLD in the paper's ``simulator``
+     regime (at its shipped alpha, with its shipped model ``checkpoints/raytold_cpu_sim``);
+     the paper claims 50 Hz;
   2. the train step of the ``paper`` and ``gpu`` presets (``bench_train.worker``: compile time,
      median step with learning, collect-only step);
   3. training of the ``gpu`` preset for the time left, over every device, into ``DIR/run``
@@ -52,12 +53,13 @@ END_MARGIN_S = 45.0
 
 
 def time_plan(method_name: str, n_envs: int) -> dict:
-    """Median wall time of one jitted, vmapped plan call over ``n_envs`` fresh scenarios."""
-    method = build_method(method_name, 0.1)
-    obs, _ = jax.vmap(reset, in_axes=(0, None))(
+    """Median wall time of one jitted, vmapped plan call over ``n_envs`` fresh scenarios, in the
+    paper's ``simulator`` regime (``build_method``'s default, at the regime's shipped alpha)."""
+    method = build_method(method_name)
+    obs, env_states = jax.vmap(reset, in_axes=(0, None))(
         jax.random.split(jax.random.key(0), n_envs), EnvParams()
     )
-    state = jax.vmap(lambda o: init_plan_state(o, method.config))(obs)
+    state = init_plan_state(obs, method.config, env_states)
     keys = jax.random.split(jax.random.key(1), n_envs)
     plan = jax.jit(jax.vmap(method.plan, in_axes=(None, 0, 0)))
     start = time.perf_counter()

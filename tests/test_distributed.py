@@ -96,6 +96,20 @@ def test_bench_gpu_stops_at_once_without_a_gpu(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_bench_gpu_times_the_shipped_planner_on_any_backend(monkeypatch):
+    """The plan-timing step of `make bench-gpu` (its first), at two envs on this CPU: the
+    shipped RAY-TOLD in the paper's simulator regime, which needs the env states."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import bench_gpu
+    import common
+
+    # Two timed calls instead of twenty: this checks the step, it does not measure it.
+    monkeypatch.setattr(bench_gpu, "time_fn", lambda fn, repeats: common.time_fn(fn, 2))
+    figures = bench_gpu.time_plan("raytold", 2)
+    assert figures["envs"] == 2 and figures["samples"] == 256
+    assert figures["method"] == "RAY-TOLD (α=0.2)" and figures["plan_s"] > 0
+
+
 def test_process_shares_are_equal_contiguous_and_divide_over_the_devices():
     shares = process_shares(list(range(7)), processes=2, devices=2)
     assert shares == [[0, 1, 2, 3], [4, 5, 6, 6]]
