@@ -847,6 +847,7 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
     rt, mp = t("RAY-TOLD plan"), t("MPPI plan")
     value_c, value_t = c("fused value pass"), t("fused value pass")
     value_frac = value_c["flops"] / value_t / mm_peak
+    value_goal_s = value_c["flops"] / (GOAL_MATMUL_FRACTION * mm_peak)  # the pass at the goal
 
     def env_steps(fragment: str) -> int:
         return uses[name_of(fragment)][0]
@@ -942,9 +943,11 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
         + (
             "the matmul rate of the model's shapes binds."
             if value_c["flops"] / shapes["bound"] / mm_peak < GOAL_MATMUL_FRACTION
-            else "the goal is within that bound. What stands between is mostly the "
-            f"{fmt_ms(shapes['rest_s'])} of kernels between the dots (LayerNorm statistics, "
-            "activations, softmax, layout copies: the table above)."
+            else "the goal is within that bound: it needs the pass in "
+            f"{fmt_ms(value_goal_s)}, {shapes['bound'] / value_goal_s:.0%} of the pass's speed "
+            f"at that bound, against {shapes['bound'] / value_t:.0%} now. What stands between "
+            f"is mostly the {fmt_ms(shapes['rest_s'])} of kernels between the dots (LayerNorm "
+            "statistics, activations, softmax, layout copies: the table above)."
         ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
         f"{verdict(step_rate >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} measured in a "
