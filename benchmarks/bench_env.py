@@ -95,7 +95,7 @@ def batched_arenas(params: EnvParams, n: int, seed: int = 0):
     return states, actions
 
 
-def full_step_fns(params: EnvParams, states, actions) -> tuple[Callable, Callable]:
+def full_step_fns(params: EnvParams, actions) -> tuple[Callable, Callable]:
     """The 256-env step, un-jitted: (one step per call, SCAN_STEPS steps per call in a
     ``lax.scan``), each taking ``(key, states)``."""
     vstep = jax.vmap(step, in_axes=(0, 0, 0, None))
@@ -323,7 +323,7 @@ def main() -> None:
     scene = int(jnp.argmax(jnp.sum(states.active, axis=1)))  # the most crowded arena (60 active)
     key = jax.random.PRNGKey(0)
 
-    one_raw, many_raw = full_step_fns(params, states, actions)
+    one_raw, many_raw = full_step_fns(params, actions)
     one, many = jax.jit(one_raw), jax.jit(many_raw)
     rays_one, rays_many = scan_fns(params, states)
     origin = states.ego[:, :2]
@@ -360,7 +360,6 @@ def main() -> None:
     crowd_t = interleaved(contenders, repeats, number)
 
     body = render(
-        params,
         compile_s,
         env_t,
         per_call,
@@ -378,7 +377,7 @@ def main() -> None:
         print(f"wrote {HEADING!r} in BENCHMARKS.md")
 
 
-def render(params, compile_s, env_t, per_call, crowd_t, steps_per, scene, n_active, repeats) -> str:
+def render(compile_s, env_t, per_call, crowd_t, steps_per, scene, n_active, repeats) -> str:
     full = rate(env_t["full_scan"], per_call["full_scan"])
     lines = section_preamble(
         COMMAND,

@@ -337,7 +337,7 @@ def main() -> None:
     # Single-call latency spread of ours (each call timed alone, after the interleaved runs).
     singles = time_fn(contenders["jax_1"], 3 * repeats).seconds
 
-    body = render(cfg, compile_s, t, per_call, singles, why_no_torch, port_error, repeats)
+    body = render(cfg, compile_s, t, singles, why_no_torch, port_error, repeats)
     print(body)
     if quick:
         print("(--quick: BENCHMARKS.md not written)")
@@ -346,7 +346,7 @@ def main() -> None:
         print(f"wrote {HEADING!r} in BENCHMARKS.md")
 
 
-def render(cfg, compile_s, t, per_call, singles, why_no_torch, port_error, repeats) -> str:
+def render(cfg, compile_s, t, singles, why_no_torch, port_error, repeats) -> str:
     lat = t["jax_1"].median
     p90 = statistics.quantiles(singles, n=10)[-1]
     lines = section_preamble(

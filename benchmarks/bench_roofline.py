@@ -383,7 +383,7 @@ def pieces() -> tuple[dict, dict, dict]:
     params_env = EnvParams()
     n_envs = 256
     states, actions = batched_arenas(params_env, n_envs)
-    step_raw, steps_raw = full_step_fns(params_env, states, actions)
+    step_raw, steps_raw = full_step_fns(params_env, actions)
     rays_one, _ = scan_fns(params_env, states)
     crowd, crowd_args = batched_crowd_step(params_env, states)
     key = jax.random.PRNGKey(0)
@@ -481,7 +481,7 @@ def pieces() -> tuple[dict, dict, dict]:
     return out, plans, {"model_cfg": model_cfg, "ckpt": DEFAULT_CKPT, "iterations": m}
 
 
-def train_pieces(quick: bool) -> dict:
+def train_pieces() -> dict:
     """The cpu preset's train step and one update (buffer sample + ``update``) on its own."""
     from raytold_jax.told.agent import update
     from raytold_jax.train.config import preset
@@ -616,7 +616,7 @@ def main() -> None:
     raw: dict[str, tuple[Callable, tuple]] = {}
 
     named, plans, info = pieces()
-    train = train_pieces(quick)
+    train = train_pieces()
     for name, (fn, args) in ceilings().items():
         raw[name] = (fn, args)
         uses[name] = (1, "")

@@ -79,7 +79,7 @@ def main() -> None:
 
     params = EnvParams()
     states, actions = batched_arenas(params, 256)
-    step_raw, _ = full_step_fns(params, states, actions)
+    step_raw, _ = full_step_fns(params, actions)
     pieces = {
         "env step, 256 envs": (step_raw, (jax.random.PRNGKey(0), states)),
         "social force, 256 envs": batched_crowd_step(params, states),

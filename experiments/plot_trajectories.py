@@ -24,10 +24,11 @@ from raytold_jax.reproducibility import pin_xla_cpu  # noqa: E402
 METHOD_COLOURS = ["tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink"]
 
 
-def parse_method(text: str) -> tuple[str, float]:
-    """'mppi' or 'raytold:0.1' -> (method, alpha)."""
+def parse_method(text: str) -> tuple[str, float | None]:
+    """'mppi' or 'raytold:0.1' -> (method, alpha); no alpha (None): ``build_method``'s default,
+    the regime's shipped one for RAY-TOLD."""
     name, _, alpha = text.partition(":")
-    return name, float(alpha or 0.1)
+    return name, float(alpha) if alpha else None
 
 
 def record(methods: list[Method], seeds: list[int], params: EnvParams) -> dict[str, dict]:

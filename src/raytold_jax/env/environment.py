@@ -20,7 +20,7 @@ OUTCOMES = ("success", "collision", "out_of_bounds", "timeout")
 
 
 def observe(state: EnvState, params: EnvParams) -> jax.Array:
-    """The 186-float observation of ``state``."""
+    """The observation (params.obs_size,) of ``state``: 186 floats for the default 60 beams."""
     ranges, hit_velocities = scan(state, params)
     return build_observation(observed_ego(state), goal_of(params), ranges, hit_velocities)
 

@@ -63,4 +63,5 @@ def scan(state: EnvState, params: EnvParams) -> tuple[jax.Array, jax.Array]:
 
 
 def goal_of(params: EnvParams) -> jax.Array:
+    """The goal g (2,) in m: ``[goal_x, goal_y]``."""
     return jnp.stack([params.goal_x, params.goal_y])

@@ -43,7 +43,7 @@ class EnvParams:
     dt: float = 0.1
     accel_max: float = 3.0
     steer_max: float = math.pi / 4
-    # (choose) 3 m/s: fast enough to cross 18 m in ~8 s and outrun a 1 m/s crowd, slow enough that
+    # (choose) 3 m/s: fast enough to cross 18 m in ~8 s and outrun the crowd, slow enough that
     # 3 m/s^2 braking stops within 1.5 m (the spawn clearance).
     v_max: float = 3.0
     # (choose) reversing at up to 1.5 m/s lets the ego back away from an obstacle drifting into it

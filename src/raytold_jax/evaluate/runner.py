@@ -32,6 +32,8 @@ _RESET, _ENV, _PLAN = 0, 1, 2
 
 
 def scenario_keys(seed: int | jax.Array) -> dict[str, jax.Array]:
+    """The keys a scenario's seed fixes (SPEC §5), each folded from ``PRNGKey(seed)``: its
+    reset, its env steps and its planner, the same for every method."""
     base = jax.random.PRNGKey(seed)
     return {
         "reset": jax.random.fold_in(base, _RESET),
@@ -226,7 +228,8 @@ def run_episodes(
     episodes (``evaluate``).
 
     Returns numpy arrays keyed ``seed``, ``outcome`` (names from OUTCOMES), ``steps``,
-    ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` and, with
+    ``min_clearance``, ``mean_clearance``, ``path_length`` (each (N,)), ``wall_s`` (s),
+    ``env_steps`` (all episodes' steps together) and, with
     ``record``, ``ego`` (T, N, 4), ``obstacles`` (T, N, slots, 2), ``active`` (N, slots),
     ``start_obstacles`` (N, slots, 2) and ``live`` (T, N). The clearances (m, to the nearest
     active obstacle's surface) are taken after each step, not at the start state (at least

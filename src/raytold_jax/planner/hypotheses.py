@@ -33,7 +33,9 @@ class Hypotheses:
 
 
 def hypotheses_from_observation(obs: jax.Array, params: EnvParams) -> Hypotheses:
-    """centre = p + (range + r) * beam direction, velocity = the beam's hit velocity."""
+    """The ``lidar`` regime's obstacles from one observation ``obs`` (obs_size,), one per beam
+    (n_beams,): centre = p + (range + r) * beam direction, velocity = the beam's hit velocity,
+    valid where the beam hit (range < lidar_range). vmap it for a batch."""
     parts = split_observation(obs, params.n_beams)
     ego, ranges = parts["ego"], parts["ranges"]
     angles = beam_angles(ego[2], params.n_beams)

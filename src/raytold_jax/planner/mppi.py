@@ -73,7 +73,8 @@ def init_plan_state(
 
 
 def observe(state: PlanState, obs: jax.Array, env_state: EnvState | None = None) -> PlanState:
-    """The same planner state with a new observation (the warm-start mean is kept) and, for a
+    """The same planner state with a new observation ``obs`` (obs_size,), or (B, obs_size) for a
+    batched state (the warm-start mean is kept) and, for a
     ``simulator``-regime state, the obstacle snapshot of ``env_state`` (required there; ignored
     by a ``lidar``-regime state, so one loop serves both)."""
     state = state.replace(obs=jnp.asarray(obs, jnp.float32))
@@ -208,7 +209,8 @@ def terminal_observations(
 
 
 def mppi_weights(returns: jax.Array, temperature: float) -> jax.Array:
-    """softmax(R / lambda) with the max subtracted: finite for returns of any finite size."""
+    """MPPI's weights (K,) of the returns (K,): softmax(R / lambda) with the max subtracted,
+    finite for returns of any finite size."""
     return jax.nn.softmax(returns / temperature)
 
 

@@ -2,8 +2,9 @@
 
 Public API (the planner's): ``TOLDConfig``, ``encode``, ``latent_step``, ``predict_reward``,
 ``q_value``, ``policy_mean``, ``policy_sample``, ``init_params``, ``check_params``,
-``model_config_of`` and ``load_params``. Actions are in env units ([accel m/s^2, steer rad])
-at this interface; see ``networks`` for the normalisation.
+``model_config_of``, ``load_params`` and the presets ``MODEL_PRESETS``. Training's: ``AgentState``,
+``init_agent``, ``update`` and ``td_target``. Actions are in env units ([accel m/s^2, steer
+rad]) at this interface; see ``networks`` for the normalisation.
 """
 
 from raytold_jax.told.agent import AgentState, init_agent, td_target, update

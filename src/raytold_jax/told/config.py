@@ -26,7 +26,9 @@ class TOLDConfig:
     v_max: float = 3.0  # m/s, EnvParams.v_max
     arena_x: tuple[float, float] = (0.0, 20.0)  # m
     arena_y: tuple[float, float] = (-5.0, 5.0)  # m
-    # Obstacle speeds reach pref_speed_max * speed_cap_factor = 1.5 m/s in the default arena.
+    # The hit-velocity features' scale. The default arena caps obstacle speeds at
+    # pref_speed_max * speed_cap_factor = 0.75 m/s, so they span about ±0.5; the value stays
+    # 1.5 (the cap of an earlier, faster crowd), which the shipped models were trained with.
     obstacle_speed_scale: float = 1.5  # m/s
     action_scale: tuple[float, float] = (3.0, math.pi / 4)  # accel m/s^2, steer rad
     # Architecture. SPEC: latent 128. TD-MPC2 5M-parameter model: 512 hidden, 5 Q heads, 101 bins.

@@ -36,7 +36,7 @@ from raytold_jax.distributed import (
     replicated,
     split_along,
 )
-from raytold_jax.env import EnvState
+from raytold_jax.env import OUTCOMES, EnvState
 from raytold_jax.planner import PlanState, init_plan_state, make_plan, observe
 from raytold_jax.planner.hypotheses import planner_view
 from raytold_jax.progress import progress_bar
@@ -48,7 +48,6 @@ from raytold_jax.train.config import SCHEDULE_FIELDS, TrainConfig
 from raytold_jax.train.envs import ResetPool, init_envs, step_envs
 
 METRICS_FILE = "metrics.jsonl"
-OUTCOMES = ("success", "collision", "out_of_bounds", "timeout")
 
 
 class TrainingDivergedError(FloatingPointError):
