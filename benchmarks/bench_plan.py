@@ -11,10 +11,10 @@ iterations, method "mppi"):
     six reward terms against constant-velocity hypotheses from the scan, absorbing failures and
     the failed-rollout tail of ``raytold_jax.planner.mppi``), timed interleaved with ours.
 
-The torch port is checked against ``raytold_jax.planner.rollout`` on the same action sequences
-before anything is timed. Without torch / pytorch-mppi installed (``pip install -e '.[bench]'``)
-the comparison is skipped with a note. Writes the "## Planner (make bench-plan)" section of
-BENCHMARKS.md; ``--quick``: few repeats, prints only.
+The torch port is checked against ``raytold_jax.planner.mppi.physics_scores`` on the same action
+sequences before anything is timed. Without torch / pytorch-mppi installed
+(``pip install -e '.[bench]'``) the comparison is skipped with a note. Writes the
+"## Planner (make bench-plan)" section of BENCHMARKS.md; ``--quick``: few repeats, prints only.
 """
 
 from __future__ import annotations
@@ -42,14 +42,14 @@ from common import (  # noqa: E402
     write_section,
 )
 
-from raytold_jax.env import EnvParams, reset  # noqa: E402
+from raytold_jax.env import EnvParams, action_bounds, goal_from_observation, reset  # noqa: E402
 from raytold_jax.planner import (  # noqa: E402
     PlannerConfig,
     hypotheses_from_observation,
     init_plan_state,
     make_plan,
-    rollout,
 )
+from raytold_jax.planner.mppi import physics_scores  # noqa: E402
 
 HEADING = "## Planner (make bench-plan)"
 COMMAND = "make bench-plan"
@@ -246,22 +246,21 @@ def torch_status() -> str | None:
 def check_torch_port(
     problem: TorchProblem, obs: np.ndarray, cfg: PlannerConfig, params: EnvParams, key: jax.Array
 ) -> float:
-    """Max |return difference| / max |return| between the torch port and raytold_jax's rollout
-    (plus failed tail) on the same K random action sequences."""
+    """Max |return difference| / max |return| between the torch port and raytold_jax's MPPI
+    scores (``physics_scores``: the rollout plus a failed rollout's tail) on the same K random
+    action sequences."""
     import torch
 
-    bound = jnp.array([params.accel_max, params.steer_max])
+    bound = action_bounds(params)
     actions = jnp.clip(
         jax.random.normal(key, (cfg.num_samples, cfg.horizon, 2)) * jnp.array(cfg.noise_std),
         -bound,
         bound,
     )
     obs_j = jnp.asarray(obs)
-    ego, goal = obs_j[:4], obs_j[:2] + obs_j[4:6]
-    ret, _, failed, failure_reward = rollout(
-        ego, goal, hypotheses_from_observation(obs_j, params), actions, cfg, params
-    )
-    ours = ret + cfg.gamma**cfg.horizon * jnp.where(failed, failure_reward / (1 - cfg.gamma), 0.0)
+    ego, goal = obs_j[:4], goal_from_observation(obs_j)
+    hypotheses = hypotheses_from_observation(obs_j, params)
+    ours, _ = physics_scores(None, ego, goal, hypotheses, actions, cfg, params, None)
     state0 = problem.set_observation(obs)
     theirs = problem.returns(state0, torch.as_tensor(np.asarray(actions)))
     ours = np.asarray(ours)
@@ -315,7 +314,7 @@ def main() -> None:
         torch.manual_seed(0)
         problem = TorchProblem(cfg, params)
         port_error = check_torch_port(problem, np.asarray(obs), cfg, params, key)
-        print(f"torch port vs raytold_jax rollout: max relative return difference {port_error:.1e}")
+        print(f"torch port vs raytold_jax scores: max relative return difference {port_error:.1e}")
         torch_plan, _ = make_torch_planner(cfg, params, problem)
         obs_np = np.array(obs)  # writable: torch wants to own what it wraps
 

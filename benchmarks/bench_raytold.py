@@ -17,7 +17,7 @@ from pathlib import Path
 
 import jax
 
-from raytold_jax.env import EnvParams, reset
+from raytold_jax.env import EnvParams, goal_from_observation, reset
 from raytold_jax.evaluate.cli import DEFAULT_CKPTS, SHIPPED_ALPHA
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
@@ -49,7 +49,7 @@ def cost_breakdown(
     """Where RAY-TOLD's extra time goes: each model-side piece timed alone, per plan call."""
     cfg = PlannerConfig(method="raytold", alpha=0.1)
     hypotheses = hypotheses_from_observation(obs, params_env)
-    goal = obs[:2] + obs[4:6]
+    goal = goal_from_observation(obs)
     spread = 0.5 * jax.random.normal(jax.random.PRNGKey(3), (cfg.num_samples, 4))
     final_egos = obs[:4] + spread
     cast = jax.jit(lambda e: terminal_observations(e, goal, hypotheses, cfg, params_env))

@@ -371,12 +371,12 @@ def pieces() -> tuple[dict, dict, dict]:
         scanned_crowd_steps,
     )
 
-    from raytold_jax.env import EnvParams, reset
+    from raytold_jax.env import EnvParams, action_bounds, goal_from_observation, reset
     from raytold_jax.evaluate.cli import DEFAULT_CKPT
     from raytold_jax.planner import init_plan_state, make_plan, paper_config
     from raytold_jax.planner.hypotheses import obstacle_snapshot
     from raytold_jax.planner.latent import policy_sequence, terminal_value
-    from raytold_jax.planner.mppi import action_bounds, rollout, terminal_observations
+    from raytold_jax.planner.mppi import rollout, terminal_observations
     from raytold_jax.told import encode, load_params, policy_mean
     from raytold_jax.told.networks import normalize_action, q_logits_n
 
@@ -393,7 +393,7 @@ def pieces() -> tuple[dict, dict, dict]:
     k = cfg.num_samples
     obs, env_state = reset(jax.random.PRNGKey(0), params_env)
     hyp = obstacle_snapshot(env_state)
-    ego, goal = obs[:4], obs[:2] + obs[4:6]
+    ego, goal = obs[:4], goal_from_observation(obs)
     bounds = action_bounds(params_env)
     plan_actions = jnp.clip(
         jax.random.normal(jax.random.PRNGKey(4), (k, cfg.horizon, 2)) * jnp.asarray(cfg.noise_std),
@@ -483,7 +483,6 @@ def pieces() -> tuple[dict, dict, dict]:
 
 def train_pieces() -> dict:
     """The cpu preset's train step and one update (buffer sample + ``update``) on its own."""
-    from raytold_jax.told.agent import update
     from raytold_jax.train.config import preset
     from raytold_jax.train.loop import make_train
 
@@ -495,17 +494,10 @@ def train_pieces() -> dict:
     for _ in range(20):  # a few windows in the buffer (their content does not change the cost)
         carry, _ = collect(carry, yes, no)
 
-    def one_update(agent, buffer, key):
-        k_sample, k_update = jax.random.split(key)
-        batch = trainer.buffer.sample(buffer, k_sample, cfg.batch_size)
-        if cfg.lookback:
-            batch, _ = trainer.with_planner_views(batch, jax.random.fold_in(k_sample, 1))
-        return update(agent, batch, k_update)
-
     return {
         "train": (
             f"train update, cpu preset (batch {cfg.batch_size}, MLP {cfg.told.hidden_dim})",
-            one_update,
+            trainer.sampled_update,
             (carry.agent, carry.buffer, jax.random.PRNGKey(5)),
         ),
         "step": (trainer.step, (carry, no, yes)),

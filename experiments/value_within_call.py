@@ -20,9 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from value_check import average_ranks, raytold_trace, raytold_trace_arguments, write_summary
 
-from raytold_jax.env import EnvParams, split_observation
+from raytold_jax.env import EnvParams, action_bounds, split_observation
 from raytold_jax.planner.mppi import (
-    action_bounds,
     physics_scores,
     proposal_setup,
     sample_actions,

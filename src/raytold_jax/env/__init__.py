@@ -1,6 +1,12 @@
 """The crowd arena (SPEC §1): pure functions over ``EnvParams`` / ``EnvState``."""
 
-from raytold_jax.env.dynamics import bicycle_step, crowd_step, sanitize_action, social_force
+from raytold_jax.env.dynamics import (
+    action_bounds,
+    bicycle_step,
+    crowd_step,
+    sanitize_action,
+    social_force,
+)
 from raytold_jax.env.environment import (
     OUTCOMES,
     episode_end,
@@ -14,6 +20,7 @@ from raytold_jax.env.gymnax_env import CrowdNav
 from raytold_jax.env.lidar import cast_rays, clearance
 from raytold_jax.env.observation import (
     build_observation,
+    goal_from_observation,
     goal_of,
     observed_ego,
     split_observation,
@@ -27,12 +34,14 @@ __all__ = [
     "CrowdNav",
     "EnvParams",
     "EnvState",
+    "action_bounds",
     "bicycle_step",
     "build_observation",
     "cast_rays",
     "clearance",
     "crowd_step",
     "episode_end",
+    "goal_from_observation",
     "goal_of",
     "observe",
     "observed_ego",

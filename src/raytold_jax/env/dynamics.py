@@ -13,6 +13,11 @@ def wrap_angle(angle: jax.Array) -> jax.Array:
     return (angle + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
 
 
+def action_bounds(params: EnvParams) -> jax.Array:
+    """The action box's half-widths (2,): [accel_max m/s^2, steer_max rad]."""
+    return jnp.stack([params.accel_max, params.steer_max])
+
+
 def sanitize_action(
     action: jax.Array, ego: jax.Array, params: EnvParams
 ) -> tuple[jax.Array, jax.Array]:
@@ -28,7 +33,7 @@ def sanitize_action(
     brake = jnp.stack(
         [jnp.clip(-ego[3] / params.dt, -params.accel_max, params.accel_max), jnp.zeros_like(ego[3])]
     )
-    bound = jnp.stack([params.accel_max, params.steer_max])
+    bound = action_bounds(params)
     clipped = jnp.clip(jnp.where(invalid, 0.0, action), -bound, bound)
     return jnp.where(invalid, brake, clipped), invalid
 

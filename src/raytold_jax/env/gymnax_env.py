@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import DTypeLike
 
+from raytold_jax.env.dynamics import action_bounds
 from raytold_jax.env.environment import episode_end, observe, reset, step, step_autoreset
 from raytold_jax.env.observation import ranges_slice
 from raytold_jax.env.types import EnvParams, EnvState
@@ -132,7 +133,7 @@ class CrowdNav:
     def action_space(self, params: EnvParams | None = None) -> Box:
         """[accel m/s^2, steer rad] within ±(accel_max, steer_max)."""
         params = self.default_params if params is None else params
-        bound = jnp.stack([params.accel_max, params.steer_max]).astype(jnp.float32)
+        bound = action_bounds(params).astype(jnp.float32)
         return Box(low=-bound, high=bound, shape=(self.num_actions,))
 
     def observation_space(self, params: EnvParams | None = None) -> Box:

@@ -36,6 +36,12 @@ def observed_ego(state: EnvState) -> jax.Array:
     return state.ego.at[2].set(jnp.where(state.heading_turns == 0, state.ego[2], turned))
 
 
+def goal_from_observation(obs: jax.Array) -> jax.Array:
+    """The goal g (..., 2) in m from observations (..., obs_size): the ego's position plus its
+    goal vector."""
+    return obs[..., :2] + obs[..., GOAL_SLICE]
+
+
 def split_observation(obs: jax.Array, n_beams: int) -> dict[str, jax.Array]:
     """Inverse of ``build_observation`` for an (..., 6 + 3B) observation."""
     return {

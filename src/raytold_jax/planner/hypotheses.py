@@ -8,7 +8,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from raytold_jax.env.lidar import beam_angles, cast_rays
-from raytold_jax.env.observation import build_observation, split_observation
+from raytold_jax.env.observation import (
+    build_observation,
+    goal_from_observation,
+    split_observation,
+)
 from raytold_jax.env.types import EnvParams, EnvState
 
 
@@ -111,6 +115,6 @@ def planner_view(
     (4,) ``t_ahead`` s later: ``predicted_observation`` with that observation's goal and the
     obstacles of its perception regime, the simulator's ``snapshot`` taken with it or, when None,
     the scan's hypotheses."""
-    goal = earlier_obs[:2] + earlier_obs[4:6]
+    goal = goal_from_observation(earlier_obs)
     hypotheses = hypotheses_from_observation(earlier_obs, params) if snapshot is None else snapshot
     return predicted_observation(ego, goal, hypotheses, t_ahead, params)

@@ -9,8 +9,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from raytold_jax.env.dynamics import bicycle_step, sanitize_action
+from raytold_jax.env.dynamics import action_bounds, bicycle_step, sanitize_action
 from raytold_jax.env.environment import out_of_bounds
+from raytold_jax.env.observation import goal_from_observation
 from raytold_jax.env.reward import reward_terms, total_reward
 from raytold_jax.env.types import EnvParams, EnvState
 from raytold_jax.planner.config import NUM_ANCHORS, PlannerConfig
@@ -86,10 +87,6 @@ def observe(state: PlanState, obs: jax.Array, env_state: EnvState | None = None)
             "state the observation was taken from, so its obstacle snapshot is not stale"
         )
     return state.replace(obstacles=obstacle_snapshot(env_state))
-
-
-def action_bounds(params: EnvParams) -> jax.Array:
-    return jnp.stack([params.accel_max, params.steer_max])
 
 
 def braking_sequence(speed: jax.Array, horizon: int, params: EnvParams) -> jax.Array:
@@ -290,7 +287,7 @@ def proposal_setup(
     or the scan's hypotheses when it is None), u^pi (H, 2; zeros unless RAY-TOLD) and the
     anchors (NUM_ANCHORS - 1, H, 2)."""
     ego = obs[:4]
-    goal = ego[:2] + obs[4:6]
+    goal = goal_from_observation(obs)
     hypotheses = hypotheses_from_observation(obs, params_env) if snapshot is None else snapshot
     if cfg.method == "raytold":
         from raytold_jax.planner.latent import policy_sequence

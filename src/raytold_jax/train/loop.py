@@ -216,6 +216,21 @@ class Trainer:
             batch["obs"] = batch["obs"].at[0].set(jnp.where(use[:, None], views, now))
         return batch, jnp.mean(use.astype(jnp.float32))
 
+    def sampled_update(
+        self, agent: AgentState, buffer: Any, key: jax.Array
+    ) -> tuple[AgentState, dict]:
+        """One gradient update on a batch of ``cfg.batch_size`` windows sampled from ``buffer``
+        (with the planner's views where ``cfg.lookback``): the new agent and its losses."""
+        cfg = self.cfg
+        k_sample, k_update = jax.random.split(key)
+        batch = self.placed_batch(self.buffer.sample(buffer, k_sample, cfg.batch_size))
+        if not cfg.lookback:
+            return update(agent, batch, k_update)
+        # fold_in: the keys above stay those of a run without views.
+        batch, viewed = self.with_planner_views(batch, jax.random.fold_in(k_sample, 1))
+        agent, metrics = update(agent, batch, k_update)
+        return agent, {**metrics, "planner_view_used": viewed}
+
     def step(self, carry: Carry, random_actions: jax.Array, learn: jax.Array) -> tuple[Carry, dict]:
         cfg = self.cfg
         key, k_act, k_env, k_updates = jax.random.split(carry.key, 4)
@@ -241,14 +256,7 @@ class Trainer:
         )
 
         def one_update(agent: AgentState, k: jax.Array) -> tuple[AgentState, dict]:
-            k_sample, k_update = jax.random.split(k)
-            batch = self.placed_batch(self.buffer.sample(buffer, k_sample, cfg.batch_size))
-            if not cfg.lookback:
-                return update(agent, batch, k_update)
-            # fold_in: the keys above stay those of a run without views.
-            batch, viewed = self.with_planner_views(batch, jax.random.fold_in(k_sample, 1))
-            agent, metrics = update(agent, batch, k_update)
-            return agent, {**metrics, "planner_view_used": viewed}
+            return self.sampled_update(agent, buffer, k)
 
         def learn_fn(agent: AgentState) -> tuple[AgentState, dict]:
             agent, losses = jax.lax.scan(
