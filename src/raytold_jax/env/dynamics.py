@@ -18,6 +18,12 @@ def action_bounds(params: EnvParams) -> jax.Array:
     return jnp.stack([params.accel_max, params.steer_max])
 
 
+def braking_accel(speed: jax.Array, params: EnvParams) -> jax.Array:
+    """The acceleration (m/s^2) that brings ``speed`` (m/s) towards 0 as fast as allowed,
+    never past it in one step."""
+    return jnp.clip(-speed / params.dt, -params.accel_max, params.accel_max)
+
+
 def sanitize_action(
     action: jax.Array, ego: jax.Array, params: EnvParams
 ) -> tuple[jax.Array, jax.Array]:
@@ -30,9 +36,7 @@ def sanitize_action(
     """
     action = jnp.asarray(action, ego.dtype)
     invalid = jnp.any(jnp.isnan(action))
-    brake = jnp.stack(
-        [jnp.clip(-ego[3] / params.dt, -params.accel_max, params.accel_max), jnp.zeros_like(ego[3])]
-    )
+    brake = jnp.stack([braking_accel(ego[3], params), jnp.zeros_like(ego[3])])
     bound = action_bounds(params)
     clipped = jnp.clip(jnp.where(invalid, 0.0, action), -bound, bound)
     return jnp.where(invalid, brake, clipped), invalid

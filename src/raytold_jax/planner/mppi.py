@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from raytold_jax.env.dynamics import action_bounds, bicycle_step, sanitize_action
+from raytold_jax.env.dynamics import action_bounds, bicycle_step, braking_accel, sanitize_action
 from raytold_jax.env.environment import out_of_bounds
 from raytold_jax.env.observation import goal_from_observation
 from raytold_jax.env.reward import reward_terms, total_reward
@@ -93,7 +93,7 @@ def braking_sequence(speed: jax.Array, horizon: int, params: EnvParams) -> jax.A
     """(H, 2) open-loop actions that stop the ego as fast as allowed and then hold it, no steer."""
 
     def brake(v, _):
-        accel = jnp.clip(-v / params.dt, -params.accel_max, params.accel_max)
+        accel = braking_accel(v, params)
         return v + accel * params.dt, accel
 
     _, accel = jax.lax.scan(brake, speed, None, length=horizon)
