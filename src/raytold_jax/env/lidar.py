@@ -84,5 +84,8 @@ def clearance(
 
     Returns ``inf`` when no disc is active.
     """
+    # The planner's ``min_clearance`` measures the same distance for K points as
+    # sqrt(dx^2 + dy^2), which rounds differently in the last bit (~7% of points); the env's
+    # collisions and every committed result were made with this form, so the two stay apart.
     dist = jnp.linalg.norm(centres - point, axis=-1) - radius
     return jnp.min(jnp.where(active, dist, jnp.inf))
