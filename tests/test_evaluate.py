@@ -84,6 +84,9 @@ def test_an_arena_without_obstacles_gives_strict_json_and_a_table(tmp_path):
 
     saved = json.loads((tmp_path / "mppi.json").read_text(), parse_constant=refuse)
     assert saved["episodes"]["min_clearance"] == [None, None]
+    # Read back (as experiments/subset_results.py does), the episodes summarize the same.
+    again = summarize({k: np.asarray(v) for k, v in saved["episodes"].items()}, params.dt)
+    assert again["safety_margin"] is None and again["episodes_without_obstacles"] == 2
     row = next(line for line in (tmp_path / "table.md").read_text().splitlines() if "tiny" in line)
     assert "| - |" in row and "inf" not in row
 

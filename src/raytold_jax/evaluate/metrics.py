@@ -19,7 +19,8 @@ def summarize(episodes: dict[str, Any], dt: float = 0.1) -> dict[str, Any]:
     mean_clearance: mean over episodes of the time-averaged clearance (m); time_to_goal (s) and
     path_length (m) are averaged over successful episodes only (None without any).
 
-    An episode without any active obstacle has no surface to be near (its clearances are +inf):
+    An episode without any active obstacle has no surface to be near (its clearances are +inf,
+    or None as a result file's JSON holds them):
     the two clearance means leave it out and ``episodes_without_obstacles`` counts it (the
     field is present only when nonzero; both means are None when no episode had obstacles).
     A NaN clearance is a bug upstream and raises ``ValueError``.
@@ -39,8 +40,10 @@ def summarize(episodes: dict[str, Any], dt: float = 0.1) -> dict[str, Any]:
     success = outcome == "success"
     steps = np.asarray(episodes["steps"], float)
     path = np.asarray(episodes["path_length"], float)
-    min_clearance = np.asarray(episodes["min_clearance"], float)
-    mean_clearance = np.asarray(episodes["mean_clearance"], float)
+    min_clearance, mean_clearance = (
+        np.array([np.inf if v is None else v for v in episodes[key]], float)
+        for key in ("min_clearance", "mean_clearance")
+    )
     if np.isnan(min_clearance).any() or np.isnan(mean_clearance).any():
         bad = np.flatnonzero(np.isnan(min_clearance) | np.isnan(mean_clearance))
         raise ValueError(f"summarize: NaN clearance in episodes {bad[:5].tolist()} (first 5)")
