@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from raytold_jax.env.planar import length, rounded
 from raytold_jax.env.types import EnvParams
 
 
@@ -57,7 +58,8 @@ def bicycle_step(ego: jax.Array, action: jax.Array, params: EnvParams) -> jax.Ar
 
 
 def _unit(v: jax.Array, eps: float = 1e-9) -> jax.Array:
-    return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), eps)
+    """``v`` (..., 2) over its length (at least ``eps``), as a product with the reciprocal."""
+    return v * (1.0 / jnp.maximum(length(v), eps))[..., None]
 
 
 def social_force(
@@ -75,7 +77,10 @@ def social_force(
     active j != i. Obstacles ignore the ego (so every planner meets the same crowd).
     """
     r = params.obstacle_radius
-    goal = (pref_speed[:, None] * _unit(waypoints - pos) - vel) / params.relaxation_time
+    # Each product is rounded before the sum it feeds (planar.rounded), as NumPy rounds it.
+    direction = _unit(waypoints - pos)
+    pull = rounded(pref_speed[:, None] * direction, direction)
+    goal = rounded((pull - vel) / params.relaxation_time, vel)
 
     # Gaps to the four walls; positive push inward.
     def wall(gap: jax.Array) -> jax.Array:
@@ -133,17 +138,17 @@ def crowd_step(
     Returns ``(pos, vel, waypoints)``, each (N, 2). Inactive slots do not move.
     """
     force_key, waypoint_key = jax.random.split(key)
-    noise = params.random_force_std * jax.random.normal(force_key, pos.shape)
+    normal = jax.random.normal(force_key, pos.shape)
+    noise = rounded(normal * params.random_force_std, normal)
     accel = social_force(pos, vel, pref_speed, waypoints, active, params) + noise
-    new_vel = vel + accel * params.dt
+    new_vel = vel + rounded(accel * params.dt, accel)
     cap = params.speed_cap_factor * pref_speed
-    speed = jnp.linalg.norm(new_vel, axis=-1)
-    new_vel = new_vel * jnp.minimum(1.0, cap / jnp.maximum(speed, 1e-9))[:, None]
+    new_vel = new_vel * jnp.minimum(1.0, cap / jnp.maximum(length(new_vel), 1e-9))[:, None]
     new_pos, new_vel = reflect(pos + new_vel * params.dt, new_vel, params)
     new_pos = jnp.where(active[:, None], new_pos, pos)
     new_vel = jnp.where(active[:, None], new_vel, 0.0)
 
-    reached = jnp.linalg.norm(waypoints - new_pos, axis=-1) < params.waypoint_tolerance
+    reached = length(waypoints - new_pos) < params.waypoint_tolerance
     fresh = sample_in_arena(waypoint_key, waypoints.shape[0], params)
     waypoints = jnp.where(reached[:, None], fresh, waypoints)
     return new_pos, new_vel, waypoints

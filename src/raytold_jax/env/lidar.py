@@ -8,6 +8,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from raytold_jax.env.planar import length
+
 
 def beam_angles(heading: jax.Array, n_beams: int) -> jax.Array:
     """(n_beams,) world-frame angles heading + 2 pi i / n_beams; i = 0 along the heading, CCW."""
@@ -85,7 +87,8 @@ def clearance(
     Returns ``inf`` when no disc is active.
     """
     # The planner's ``min_clearance`` measures the same distance for K points as
-    # sqrt(dx^2 + dy^2), which rounds differently in the last bit (~7% of points); the env's
-    # collisions and every committed result were made with this form, so the two stay apart.
-    dist = jnp.linalg.norm(centres - point, axis=-1) - radius
+    # sqrt(dx^2 + dy^2), which XLA:CPU may round as one fused multiply-add: it differs here in
+    # the last bit on ~7% of points. The env's collisions and every committed result were made
+    # with this form, each square rounded on its own, so the two stay apart.
+    dist = length(centres - point) - radius
     return jnp.min(jnp.where(active, dist, jnp.inf))

@@ -1,0 +1,68 @@
+"""Planar arithmetic that rounds as NumPy does (env/planar.py), and the env code built on it.
+
+XLA:CPU lets LLVM fuse a multiply into the add it feeds (one rounding instead of two), so a
+plain ``jnp.sqrt(x * x + y * y)`` differs from NumPy's float32 result in the last bit on ~8% of
+random vectors when compiled with XLA's optimisations. These checks therefore compile with them
+(``jit_run_bound``), also under ``--xla-fast-compile``.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from raytold_jax.env.lidar import clearance
+from raytold_jax.env.planar import length, rounded
+
+RNG = np.random.default_rng(0)
+N = 100_000
+
+
+def _vectors(n: int = N) -> np.ndarray:
+    """(n, 2) float32 vectors over several orders of magnitude."""
+    scale = np.exp(RNG.uniform(-4.0, 4.0, (n, 1)))
+    return (RNG.standard_normal((n, 2)) * scale).astype(np.float32)
+
+
+def test_length_rounds_each_square_like_numpy(jit_run_bound):
+    v = _vectors()
+    got = np.asarray(jit_run_bound(length)(v))
+    x, y = v[:, 0], v[:, 1]
+    np.testing.assert_array_equal(got, np.sqrt(x * x + y * y))  # NumPy rounds every operation
+    np.testing.assert_array_equal(np.asarray(jit_run_bound(length)(v[None]))[0], got)  # (..., 2)
+
+
+def test_rounded_product_is_rounded_before_the_sum_it_feeds(jit_run_bound):
+    a, b, c = (RNG.standard_normal(N).astype(np.float32) for _ in range(3))
+    got = np.asarray(jit_run_bound(lambda a, b, c: rounded(a * b, a) + c)(a, b, c))
+    np.testing.assert_array_equal(got, a * b + c)
+
+
+def test_rounded_is_an_identity_on_nan_and_inf(jit_run_bound):
+    a = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 2.0], np.float32)
+    b = np.array([1.0, 2.0, 0.5, -3.0, 5.0, np.nan], np.float32)
+    got = np.asarray(jit_run_bound(lambda a, b: rounded(a * b, a))(a, b))
+    np.testing.assert_array_equal(got, a * b)  # NaNs compare equal by position
+    assert np.array_equal(np.signbit(got), np.signbit(a * b))
+
+
+def test_clearance_matches_a_numpy_reference(jit_run_bound):
+    radius = np.float32(0.4)
+    centres = RNG.uniform([0.0, -5.0], [20.0, 5.0], (256, 60, 2)).astype(np.float32)
+    points = RNG.uniform([0.0, -5.0], [20.0, 5.0], (256, 2)).astype(np.float32)
+    active = RNG.random((256, 60)) < 0.8
+    active[0] = False  # no active disc: inf
+    batched = jax.vmap(clearance, in_axes=(0, 0, 0, None))
+    got = np.asarray(jit_run_bound(batched)(points, centres, active, radius))
+    d = centres - points[:, None, :]
+    dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) - radius
+    want = np.where(active, dist, np.inf).min(axis=1)
+    np.testing.assert_array_equal(got, want)
+    assert got[0] == np.inf
+
+
+@pytest.mark.parametrize("shape", [(2,), (7, 3, 2)])
+def test_length_keeps_leading_shape(jit_run_bound, shape):
+    v = RNG.standard_normal(shape).astype(np.float32)
+    assert np.asarray(jit_run_bound(length)(v)).shape == shape[:-1]
