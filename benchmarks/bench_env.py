@@ -78,6 +78,12 @@ ratios, not the absolute figures):
   strength and a per-row mask (an `eye` mask in the new form halved the fused kernel's speed);
   the x and y sums are one reduction over a stacked (2, N, N) array. Most of what remains is
   the 60 x 60 exp / sqrt / divide per scene.
+- `crowd_step` and `clearance` (2026-12-18, `bf99bf0`; `python benchmarks/ab_commits.py
+  b7469c7`, idle, one process: 20-step env scan 1.33x, crowd scan 1.58x): planar lengths
+  written elementwise, each product rounded on its own (`env/planar.py`), instead of
+  `jnp.linalg.norm`, which XLA:CPU handed with the whole velocity update to a slow YNNPACK
+  kernel. Bit-identical in batches of about 80 arenas and more; smaller batches, where XLA had
+  fused multiplies into adds, now round the same as large ones (docs/roofline.md).
 """
 
 

@@ -1,0 +1,188 @@
+"""The env step, the crowd step and both plans of an earlier commit against the working tree.
+
+    python benchmarks/ab_commits.py OLD_COMMIT [--repeats 11] [--batches 1,4,64,256]
+
+The package at ``OLD_COMMIT`` is extracted (``git archive``) into a temporary folder under
+another name, so that both versions are compiled in one process and timed interleaved (medians
+of ``--repeats``, 3 calls each): 20 env steps of 256 arenas in one ``lax.scan``, one such step
+per call, 20 crowd steps of 256 arenas in one ``lax.scan``, and the paper regime's MPPI and
+RAY-TOLD plans (shipped model, shipped alpha). It also reports, per workload and per crowd batch
+size in ``--batches``, whether both versions compute the same floats, bit for bit. Figures are
+quoted in docs/roofline.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from raytold_jax.reproducibility import pin_xla_cpu
+
+pin_xla_cpu()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from common import interleaved  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SCAN_STEPS = 20
+N_ENVS = 256
+
+
+def extract(commit: str, into: Path) -> str:
+    """Write ``commit``'s package under ``into`` as ``raytold_<short hash>``; its name."""
+    short = subprocess.run(
+        ["git", "rev-parse", "--short=7", commit],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    name = f"raytold_{short}"
+    archive = subprocess.run(
+        ["git", "archive", commit, "src/raytold_jax"], cwd=ROOT, check=True, capture_output=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    package = into / name
+    (into / "src" / "raytold_jax").rename(package)
+    for path in package.rglob("*.py"):
+        path.write_text(path.read_text().replace("raytold_jax", name))
+    return name
+
+
+def workloads(pkg: str) -> dict[str, tuple]:
+    """name -> (jitted function, arguments) for the package ``pkg``."""
+    env = importlib.import_module(f"{pkg}.env")
+    planner = importlib.import_module(f"{pkg}.planner")
+    told = importlib.import_module(f"{pkg}.told")
+    cli = importlib.import_module(f"{pkg}.evaluate.cli")
+    params = env.EnvParams()
+    keys = jax.random.split(jax.random.PRNGKey(0), N_ENVS)
+    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    bound = np.array([params.accel_max, params.steer_max])
+    actions = jnp.asarray(np.random.default_rng(0).uniform(-bound, bound, (N_ENVS, 2)), jnp.float32)
+    vstep = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    vcrowd = jax.vmap(env.crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+
+    def env_one(key, states):
+        return vstep(jax.random.split(key, N_ENVS), states, actions, params)
+
+    def env_scan(key, states):
+        def body(state, k):
+            obs, state, reward, done, _ = vstep(jax.random.split(k, N_ENVS), state, actions, params)
+            return state, (obs, reward, done)
+
+        return jax.lax.scan(body, states, jax.random.split(key, SCAN_STEPS))
+
+    def crowd_scan(key, pos, vel, wp):
+        def body(carry, k):
+            keys = jax.random.split(k, N_ENVS)
+            return vcrowd(
+                keys, *carry[:2], states.obstacle_pref_speed, carry[2], states.active, params
+            ), None
+
+        return jax.lax.scan(body, (pos, vel, wp), jax.random.split(key, SCAN_STEPS))[0]
+
+    key = jax.random.PRNGKey(1)
+    out = {
+        f"{SCAN_STEPS} env steps in lax.scan, {N_ENVS} envs": (jax.jit(env_scan), (key, states)),
+        f"one env step per call, {N_ENVS} envs": (jax.jit(env_one), (key, states)),
+        f"{SCAN_STEPS} crowd steps in lax.scan, {N_ENVS} envs": (
+            jax.jit(crowd_scan),
+            (key, states.obstacle_pos, states.obstacle_vel, states.waypoints),
+        ),
+    }
+    model, model_cfg = told.load_params(str(ROOT / cli.DEFAULT_CKPT))
+    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    alpha = cli.SHIPPED_ALPHA["simulator"]
+    for name, cfg in (
+        ("MPPI plan", planner.paper_config()),
+        ("RAY-TOLD plan", planner.paper_config(alpha)),
+    ):
+        plan = planner.make_plan(cfg, params, model_cfg)
+        out[name] = (jax.jit(plan), (model, planner.init_plan_state(obs, cfg, state), key))
+    return out
+
+
+def crowd_batches(pkg: str, sizes: list[int], steps: int = 50) -> dict[int, list[np.ndarray]]:
+    """Batch size -> the crowd after ``steps`` steps of the first ``size`` of 256 arenas."""
+    env = importlib.import_module(f"{pkg}.env")
+    params = env.EnvParams()
+    keys = jax.random.split(jax.random.PRNGKey(0), N_ENVS)
+    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    vcrowd = jax.vmap(env.crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+    out = {}
+    for n in sizes:
+        s = jax.tree.map(lambda x, n=n: x[:n], states)
+
+        def run(keys, pos, vel, wp, s=s):
+            def body(carry, t):
+                ks = jax.vmap(lambda k: jax.random.fold_in(k, t))(keys)
+                return vcrowd(
+                    ks, *carry[:2], s.obstacle_pref_speed, carry[2], s.active, params
+                ), None
+
+            return jax.lax.scan(body, (pos, vel, wp), jnp.arange(steps))[0]
+
+        result = jax.jit(run)(keys[:n], s.obstacle_pos, s.obstacle_vel, s.waypoints)
+        out[n] = [np.asarray(x) for x in result]
+    return out
+
+
+def leaves(tree) -> list[np.ndarray]:
+    return [
+        np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+        for x in jax.tree.leaves(tree)
+    ]
+
+
+def same(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("old", help="the earlier commit")
+    parser.add_argument("--repeats", type=int, default=11)
+    parser.add_argument("--batches", default="1,4,64,256")
+    args = parser.parse_args()
+    sizes = [int(n) for n in args.batches.split(",")]
+    with tempfile.TemporaryDirectory() as tmp:
+        old = extract(args.old, Path(tmp))
+        sys.path.insert(0, tmp)
+        versions = {"old": workloads(old), "new": workloads("raytold_jax")}
+        print(f"old: {args.old} ({old}), new: the working tree; {jax.default_backend()}")
+        for name in versions["new"]:
+            (f_old, a_old), (f_new, a_new) = versions["old"][name], versions["new"][name]
+            print(f"{name}: identical {same(leaves(f_old(*a_old)), leaves(f_new(*a_new)))}")
+        old_b, new_b = crowd_batches(old, sizes), crowd_batches("raytold_jax", sizes)
+        for n in sizes:
+            alone = {
+                tag: same([x[:1] for x in b[n]], [x[:1] for x in b[sizes[-1]]])
+                for tag, b in (("old", old_b), ("new", new_b))
+            }
+            print(
+                f"crowd of the first {n} arenas, 50 steps: identical {same(old_b[n], new_b[n])}; "
+                f"arena 0 as in the batch of {sizes[-1]}: old {alone['old']}, new {alone['new']}"
+            )
+        calls = {
+            (tag, name): (lambda f=f, a=a: jax.block_until_ready(f(*a)))
+            for tag, fns in versions.items()
+            for name, (f, a) in fns.items()
+        }
+        timing = interleaved(calls, args.repeats, number=3)
+    print("\n| workload | old (ms) | new (ms) | speed-up |\n|---|---|---|---|")
+    for name in versions["new"]:
+        t_old = statistics.median(timing[("old", name)].seconds)
+        t_new = statistics.median(timing[("new", name)].seconds)
+        print(f"| {name} | {t_old * 1e3:.2f} | {t_new * 1e3:.2f} | {t_old / t_new:.2f}x |")
+
+
+if __name__ == "__main__":
+    main()
