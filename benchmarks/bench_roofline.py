@@ -866,6 +866,13 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
             f"; its arithmetic alone, at the compute ceilings, would allow "
             f"{fmt_rate(strict_rate)} ({strict_rate / goal_rate:.1f}x the goal)"
         )
+        if binds_of[name] == "bandwidth ceiling (bytes)" and b(fragment) > t(fragment):
+            return (
+                f"{at_bound} by XLA's byte count ({mb:.3g} MB per {env_steps(fragment)} "
+                f"env-steps at {bw_peak / 1e9:.3g} GB/s), but the step runs at "
+                f"{b(fragment) / t(fragment):.0%} of that speed: most of those bytes come from "
+                f"cache, so here the byte count bounds nothing{strict}"
+            )
         if binds_of[name] == "bandwidth ceiling (bytes)" and bound_rate < goal_rate:
             return (
                 f"{at_bound}, set by the bandwidth ceiling: the compiled step moves {mb:.3g} MB "
