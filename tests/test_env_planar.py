@@ -9,9 +9,11 @@ random vectors when compiled with XLA's optimisations. These checks therefore co
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from raytold_jax.env import crowd_step, reset
 from raytold_jax.env.lidar import clearance
 from raytold_jax.env.planar import length, rounded
 
@@ -66,3 +68,32 @@ def test_clearance_matches_a_numpy_reference(jit_run_bound):
 def test_length_keeps_leading_shape(jit_run_bound, shape):
     v = RNG.standard_normal(shape).astype(np.float32)
     assert np.asarray(jit_run_bound(length)(v)).shape == shape[:-1]
+
+
+def test_crowd_rounds_the_same_alone_and_in_a_large_batch(jit_run_bound, params):
+    """An arena's crowd is bit for bit the same stepped alone and among 128 (a batch large
+    enough for XLA:CPU to hand planar norms to YNNPACK, which rounds unlike its own kernels:
+    the crowd before ``env/planar.py`` differed within 20 steps)."""
+    keys = jax.random.split(jax.random.PRNGKey(3), 128)
+    _, states = jax.vmap(reset, in_axes=(0, None))(keys, params)
+    step = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+
+    def run(keys, pos, vel, pref, wp, active):
+        def body(carry, t):
+            ks = jax.vmap(lambda k: jax.random.fold_in(k, t))(keys)
+            return step(ks, carry[0], carry[1], pref, carry[2], active, params), None
+
+        return jax.lax.scan(body, (pos, vel, wp), jnp.arange(20))[0]
+
+    args = (
+        keys,
+        states.obstacle_pos,
+        states.obstacle_vel,
+        states.obstacle_pref_speed,
+        states.waypoints,
+        states.active,
+    )
+    batch = jit_run_bound(run)(*args)
+    alone = jit_run_bound(run)(*(a[:1] for a in args))
+    for got, want in zip(alone, batch, strict=True):
+        np.testing.assert_array_equal(np.asarray(got)[0], np.asarray(want)[0])

@@ -1,8 +1,9 @@
 """Planar-vector arithmetic that rounds as NumPy does, and stays fast on XLA:CPU.
 
-Every operation here is rounded to float32 on its own: no multiply is fused into the add it
-feeds. That makes the crowd's update and the env's clearance reproducible from a NumPy
-reference, and keeps them bit for bit what they were when a YNNPACK kernel computed them.
+Every operation here is rounded on its own: no multiply is fused into the add it feeds. So the
+crowd's update and the env's clearance round the same at every batch size, as a NumPy reference
+does, and as the YNNPACK kernel that computed them before did (XLA:CPU chose it only for
+batches of about 80 arenas and more; smaller ones rounded differently: docs/roofline.md).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import jax.numpy as jnp
 
 
 def rounded(value: jax.Array, operand: jax.Array) -> jax.Array:
-    """``value``, a product or quotient of ``operand``, rounded to float32 before any sum it feeds.
+    """``value``, a product or quotient of ``operand``, rounded before any sum it feeds.
 
     XLA:CPU lets LLVM contract a multiply and the add it feeds into one fused multiply-add, which
     rounds once instead of twice. The select on ``operand == operand`` is an identity, since a
