@@ -7,8 +7,9 @@ another name, so that both versions are compiled in one process and timed interl
 of ``--repeats``, 3 calls each): 20 env steps of 256 arenas in one ``lax.scan``, one such step
 per call, 20 crowd steps of 256 arenas in one ``lax.scan``, and the paper regime's MPPI and
 RAY-TOLD plans (shipped model, shipped alpha). It also reports, per workload and per crowd batch
-size in ``--batches``, whether both versions compute the same floats, bit for bit. Figures are
-quoted in docs/roofline.md.
+size in ``--batches`` (each at most 256), whether both versions compute the same floats, bit for
+bit. ``OLD_COMMIT`` must have the API this script calls (commits from b30287a on). Figures
+are quoted in docs/roofline.md.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from common import interleaved  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCAN_STEPS = 20
+CROWD_STEPS = 50  # steps of the batch-size comparison
 N_ENVS = 256
 
 
@@ -110,7 +112,9 @@ def workloads(pkg: str) -> dict[str, tuple]:
     return out
 
 
-def crowd_batches(pkg: str, sizes: list[int], steps: int = 50) -> dict[int, list[np.ndarray]]:
+def crowd_batches(
+    pkg: str, sizes: list[int], steps: int = CROWD_STEPS
+) -> dict[int, list[np.ndarray]]:
     """Batch size -> the crowd after ``steps`` steps of the first ``size`` of 256 arenas."""
     env = importlib.import_module(f"{pkg}.env")
     params = env.EnvParams()
@@ -142,8 +146,9 @@ def leaves(tree) -> list[np.ndarray]:
     ]
 
 
-def same(a, b) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+def same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
+    """Equal leaf lists, bit for bit (False for lists of different lengths)."""
+    return len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 def main() -> None:
@@ -152,7 +157,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=11)
     parser.add_argument("--batches", default="1,4,64,256")
     args = parser.parse_args()
-    sizes = [int(n) for n in args.batches.split(",")]
+    sizes = sorted(int(n) for n in args.batches.split(","))
+    if not 1 <= sizes[0] <= sizes[-1] <= N_ENVS:
+        parser.error(f"--batches: sizes in 1..{N_ENVS}")
     with tempfile.TemporaryDirectory() as tmp:
         old = extract(args.old, Path(tmp))
         sys.path.insert(0, tmp)
@@ -168,7 +175,8 @@ def main() -> None:
                 for tag, b in (("old", old_b), ("new", new_b))
             }
             print(
-                f"crowd of the first {n} arenas, 50 steps: identical {same(old_b[n], new_b[n])}; "
+                f"crowd of the first {n} arenas, {CROWD_STEPS} steps: identical "
+                f"{same(old_b[n], new_b[n])}; "
                 f"arena 0 as in the batch of {sizes[-1]}: old {alone['old']}, new {alone['new']}"
             )
         calls = {

@@ -82,7 +82,7 @@ ratios, not the absolute figures):
   b7469c7`, idle, one process: 20-step env scan 1.33x, crowd scan 1.58x): planar lengths
   written elementwise, each product rounded on its own (`env/planar.py`), instead of
   `jnp.linalg.norm`, which XLA:CPU handed with the whole velocity update to a slow YNNPACK
-  kernel. Bit-identical in batches of about 80 arenas and more; smaller batches, where XLA had
+  kernel. Bit-identical in batches of 100 arenas and more; smaller batches, where XLA had
   fused multiplies into adds, now round the same as large ones (docs/roofline.md).
 """
 

@@ -961,8 +961,8 @@ def render(costs, timed, uses, compiles, cache, peer, peer_source, info, repeats
             f"{verdict(per_core >= GOAL_PEER_RATIO)} ({per_core:.0f}x: our {fmt_rate(crowd_rate)} "
             f"env-steps/s in a `lax.scan`, over {cores} cores, against pysocialforce's "
             f"{fmt_rate(peer)} on one, "
-            f"{peer_source}, so measured under another load; at the roofline bound ours would "
-            f"be {crowd_bound_rate / cores / peer:.0f}x: "
+            f"{peer_source}, so measured under another load; at the roofline bound's rate ours "
+            f"would be {crowd_bound_rate / cores / peer:.0f}x: "
             + within_bound(
                 "social-force steps in", crowd_bound_rate, GOAL_PEER_RATIO * cores * peer
             )

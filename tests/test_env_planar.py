@@ -17,26 +17,37 @@ from raytold_jax.env import crowd_step, reset
 from raytold_jax.env.lidar import clearance
 from raytold_jax.env.planar import length, rounded
 
-RNG = np.random.default_rng(0)
 N = 100_000
 
 
-def _vectors(n: int = N) -> np.ndarray:
+def _vectors(rng: np.random.Generator, n: int = N) -> np.ndarray:
     """(n, 2) float32 vectors over several orders of magnitude."""
-    scale = np.exp(RNG.uniform(-4.0, 4.0, (n, 1)))
-    return (RNG.standard_normal((n, 2)) * scale).astype(np.float32)
+    scale = np.exp(rng.uniform(-4.0, 4.0, (n, 1)))
+    return (rng.standard_normal((n, 2)) * scale).astype(np.float32)
+
+
+def _skip_unless_xla_fuses(plain: np.ndarray, numpy_result: np.ndarray) -> None:
+    """These checks show something only where XLA fuses the plain form into FMAs."""
+    if np.array_equal(plain, numpy_result):
+        pytest.skip("XLA did not fuse the plain form here, so it rounds as NumPy anyway")
 
 
 def test_length_rounds_each_square_like_numpy(jit_run_bound):
-    v = _vectors()
-    got = np.asarray(jit_run_bound(length)(v))
+    v = _vectors(np.random.default_rng(0))
     x, y = v[:, 0], v[:, 1]
-    np.testing.assert_array_equal(got, np.sqrt(x * x + y * y))  # NumPy rounds every operation
+    want = np.sqrt(x * x + y * y)  # NumPy rounds every operation
+    plain = jit_run_bound(lambda v: jnp.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]))(v)
+    _skip_unless_xla_fuses(np.asarray(plain), want)
+    got = np.asarray(jit_run_bound(length)(v))
+    np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(np.asarray(jit_run_bound(length)(v[None]))[0], got)  # (..., 2)
 
 
 def test_rounded_product_is_rounded_before_the_sum_it_feeds(jit_run_bound):
-    a, b, c = (RNG.standard_normal(N).astype(np.float32) for _ in range(3))
+    rng = np.random.default_rng(1)
+    a, b, c = (rng.standard_normal(N).astype(np.float32) for _ in range(3))
+    plain = jit_run_bound(lambda a, b, c: a * b + c)(a, b, c)
+    _skip_unless_xla_fuses(np.asarray(plain), a * b + c)
     got = np.asarray(jit_run_bound(lambda a, b, c: rounded(a * b, a) + c)(a, b, c))
     np.testing.assert_array_equal(got, a * b + c)
 
@@ -50,10 +61,11 @@ def test_rounded_is_an_identity_on_nan_and_inf(jit_run_bound):
 
 
 def test_clearance_matches_a_numpy_reference(jit_run_bound):
+    rng = np.random.default_rng(2)
     radius = np.float32(0.4)
-    centres = RNG.uniform([0.0, -5.0], [20.0, 5.0], (256, 60, 2)).astype(np.float32)
-    points = RNG.uniform([0.0, -5.0], [20.0, 5.0], (256, 2)).astype(np.float32)
-    active = RNG.random((256, 60)) < 0.8
+    centres = rng.uniform([0.0, -5.0], [20.0, 5.0], (256, 60, 2)).astype(np.float32)
+    points = rng.uniform([0.0, -5.0], [20.0, 5.0], (256, 2)).astype(np.float32)
+    active = rng.random((256, 60)) < 0.8
     active[0] = False  # no active disc: inf
     batched = jax.vmap(clearance, in_axes=(0, 0, 0, None))
     got = np.asarray(jit_run_bound(batched)(points, centres, active, radius))
@@ -66,8 +78,10 @@ def test_clearance_matches_a_numpy_reference(jit_run_bound):
 
 @pytest.mark.parametrize("shape", [(2,), (7, 3, 2)])
 def test_length_keeps_leading_shape(jit_run_bound, shape):
-    v = RNG.standard_normal(shape).astype(np.float32)
-    assert np.asarray(jit_run_bound(length)(v)).shape == shape[:-1]
+    v = np.random.default_rng(3).standard_normal(shape).astype(np.float32)
+    got = np.asarray(jit_run_bound(length)(v))
+    assert got.shape == shape[:-1]
+    np.testing.assert_allclose(got, np.hypot(v[..., 0], v[..., 1]), rtol=1e-6)
 
 
 def test_crowd_rounds_the_same_alone_and_in_a_large_batch(jit_run_bound, params):

@@ -77,7 +77,9 @@ def social_force(
     active j != i. Obstacles ignore the ego (so every planner meets the same crowd).
     """
     r = params.obstacle_radius
-    # Each product is rounded before the sum it feeds (planar.rounded), as NumPy rounds it.
+    # The velocity update's products are rounded before the sums they feed (planar.rounded), as
+    # the YNNPACK kernel that computed them in large batches did; the wall and pair terms and the
+    # position step run in XLA's own kernels at every batch size, and keep their rounding.
     direction = _unit(waypoints - pos)
     pull = rounded(pref_speed[:, None] * direction, direction)
     goal = rounded((pull - vel) / params.relaxation_time, vel)

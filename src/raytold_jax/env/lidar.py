@@ -88,7 +88,7 @@ def clearance(
     """
     # The planner's ``min_clearance`` measures the same distance for K points as
     # sqrt(dx^2 + dy^2), which XLA:CPU may round as one fused multiply-add: it differs here in
-    # the last bit on ~7% of points. The env's collisions and every committed result were made
-    # with this form, each square rounded on its own, so the two stay apart.
+    # the last bit on ~7% of points. The env rounds each square on its own, as its results were
+    # made (and as large batches always did), so the two stay apart.
     dist = length(centres - point) - radius
     return jnp.min(jnp.where(active, dist, jnp.inf))

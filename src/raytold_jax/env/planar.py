@@ -1,9 +1,10 @@
 """Planar-vector arithmetic that rounds as NumPy does, and stays fast on XLA:CPU.
 
-Every operation here is rounded on its own: no multiply is fused into the add it feeds. So the
-crowd's update and the env's clearance round the same at every batch size, as a NumPy reference
-does, and as the YNNPACK kernel that computed them before did (XLA:CPU chose it only for
-batches of about 80 arenas and more; smaller ones rounded differently: docs/roofline.md).
+Each product handed to these functions is rounded on its own: it is not fused into the add it
+feeds. The crowd's velocity update and the env's clearance use them, so they round the same at
+every batch size, as a NumPy reference does and as the YNNPACK kernel that computed them before
+did. XLA:CPU chose that kernel only for batches of somewhere between 64 and 100 arenas and more;
+smaller ones rounded differently (docs/roofline.md).
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ def rounded(value: jax.Array, operand: jax.Array) -> jax.Array:
     rounds once instead of twice. The select on ``operand == operand`` is an identity, since a
     NaN operand makes ``value`` NaN too, but LLVM does not fold it, and it stands between the
     multiply and the sum. Two of them on the same condition would be merged into one select after
-    the sum, so each call needs its own ``operand``.
+    the sum, so each call needs its own ``operand``. A NaN comes out as the canonical NaN (its
+    sign and payload are not kept).
     """
     return jnp.where(operand == operand, value, jnp.nan)
 
