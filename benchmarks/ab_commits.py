@@ -29,10 +29,15 @@ pin_xla_cpu()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from common import interleaved  # noqa: E402
+from bench_env import (  # noqa: E402
+    SCAN_STEPS,
+    batched_arenas,
+    batched_crowd_step,
+    full_step_fns,
+    scanned_crowd_steps,
+)
+from common import ROOT, interleaved  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-SCAN_STEPS = 20
 CROWD_STEPS = 50  # steps of the batch-size comparison
 N_ENVS = 256
 
@@ -59,46 +64,21 @@ def extract(commit: str, into: Path) -> str:
 
 
 def workloads(pkg: str) -> dict[str, tuple]:
-    """name -> (jitted function, arguments) for the package ``pkg``."""
+    """name -> (jitted function, arguments) for the package ``pkg``: the programs
+    ``make bench-env`` times, built from that package, and the paper regime's plans."""
     env = importlib.import_module(f"{pkg}.env")
     planner = importlib.import_module(f"{pkg}.planner")
     told = importlib.import_module(f"{pkg}.told")
     cli = importlib.import_module(f"{pkg}.evaluate.cli")
     params = env.EnvParams()
-    keys = jax.random.split(jax.random.PRNGKey(0), N_ENVS)
-    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
-    bound = np.array([params.accel_max, params.steer_max])
-    actions = jnp.asarray(np.random.default_rng(0).uniform(-bound, bound, (N_ENVS, 2)), jnp.float32)
-    vstep = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    vcrowd = jax.vmap(env.crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
-
-    def env_one(key, states):
-        return vstep(jax.random.split(key, N_ENVS), states, actions, params)
-
-    def env_scan(key, states):
-        def body(state, k):
-            obs, state, reward, done, _ = vstep(jax.random.split(k, N_ENVS), state, actions, params)
-            return state, (obs, reward, done)
-
-        return jax.lax.scan(body, states, jax.random.split(key, SCAN_STEPS))
-
-    def crowd_scan(key, pos, vel, wp):
-        def body(carry, k):
-            keys = jax.random.split(k, N_ENVS)
-            return vcrowd(
-                keys, *carry[:2], states.obstacle_pref_speed, carry[2], states.active, params
-            ), None
-
-        return jax.lax.scan(body, (pos, vel, wp), jax.random.split(key, SCAN_STEPS))[0]
-
+    states, actions = batched_arenas(params, N_ENVS, env=env)
+    one, many = full_step_fns(params, actions, env)
+    crowd_scan, crowd_args = scanned_crowd_steps(params, states, env)
     key = jax.random.PRNGKey(1)
     out = {
-        f"{SCAN_STEPS} env steps in lax.scan, {N_ENVS} envs": (jax.jit(env_scan), (key, states)),
-        f"one env step per call, {N_ENVS} envs": (jax.jit(env_one), (key, states)),
-        f"{SCAN_STEPS} crowd steps in lax.scan, {N_ENVS} envs": (
-            jax.jit(crowd_scan),
-            (key, states.obstacle_pos, states.obstacle_vel, states.waypoints),
-        ),
+        f"{SCAN_STEPS} env steps in lax.scan, {N_ENVS} envs": (jax.jit(many), (key, states)),
+        f"one env step per call, {N_ENVS} envs": (jax.jit(one), (key, states)),
+        f"{SCAN_STEPS} crowd steps in lax.scan, {N_ENVS} envs": (jax.jit(crowd_scan), crowd_args),
     }
     model, model_cfg = told.load_params(str(ROOT / cli.DEFAULT_CKPT))
     obs, state = env.reset(jax.random.PRNGKey(0), params)
@@ -115,27 +95,25 @@ def workloads(pkg: str) -> dict[str, tuple]:
 def crowd_batches(
     pkg: str, sizes: list[int], steps: int = CROWD_STEPS
 ) -> dict[int, list[np.ndarray]]:
-    """Batch size -> the crowd after ``steps`` steps of the first ``size`` of 256 arenas."""
+    """Batch size -> the crowd after ``steps`` steps of the first ``size`` of 256 arenas, each
+    arena's key folded with the step (so an arena's draws do not depend on the batch)."""
     env = importlib.import_module(f"{pkg}.env")
     params = env.EnvParams()
+    states, _ = batched_arenas(params, N_ENVS, env=env)
     keys = jax.random.split(jax.random.PRNGKey(0), N_ENVS)
-    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
-    vcrowd = jax.vmap(env.crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
     out = {}
     for n in sizes:
-        s = jax.tree.map(lambda x, n=n: x[:n], states)
+        crowd, (_, *start) = batched_crowd_step(
+            params, jax.tree.map(lambda x, n=n: x[:n], states), env
+        )
 
-        def run(keys, pos, vel, wp, s=s):
+        def run(keys, pos, vel, wp, crowd=crowd):
             def body(carry, t):
-                ks = jax.vmap(lambda k: jax.random.fold_in(k, t))(keys)
-                return vcrowd(
-                    ks, *carry[:2], s.obstacle_pref_speed, carry[2], s.active, params
-                ), None
+                return crowd(jax.vmap(lambda k: jax.random.fold_in(k, t))(keys), *carry), None
 
             return jax.lax.scan(body, (pos, vel, wp), jnp.arange(steps))[0]
 
-        result = jax.jit(run)(keys[:n], s.obstacle_pos, s.obstacle_vel, s.waypoints)
-        out[n] = [np.asarray(x) for x in result]
+        out[n] = [np.asarray(x) for x in jax.jit(run)(keys[:n], *start)]
     return out
 
 

@@ -23,6 +23,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,8 @@ from common import (  # noqa: E402
     write_section,
 )
 
-from raytold_jax.env import EnvParams, cast_rays, crowd_step, reset, step  # noqa: E402
+import raytold_jax.env  # noqa: E402
+from raytold_jax.env import EnvParams, cast_rays, crowd_step  # noqa: E402
 
 HEADING = "## Environment (make bench-env)"
 COMMAND = "make bench-env"
@@ -91,20 +93,26 @@ ratios, not the absolute figures):
 # JAX contenders
 
 
-def batched_arenas(params: EnvParams, n: int, seed: int = 0):
+# Each builder below takes the env package to build from (``env``, default ``raytold_jax.env``),
+# so that benchmarks/ab_commits.py builds the same programs from an earlier commit's package.
+
+
+def batched_arenas(params: EnvParams, n: int, seed: int = 0, env: ModuleType = raytold_jax.env):
     """(states, actions) of ``n`` fresh episodes, with a fixed random in-bounds action each."""
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    _, states = jax.jit(jax.vmap(reset, in_axes=(0, None)))(keys, params)
+    _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
     rng = np.random.default_rng(seed)
     bound = np.array([params.accel_max, params.steer_max])
     actions = jnp.asarray(rng.uniform(-bound, bound, (n, 2)), jnp.float32)
     return states, actions
 
 
-def full_step_fns(params: EnvParams, actions) -> tuple[Callable, Callable]:
+def full_step_fns(
+    params: EnvParams, actions, env: ModuleType = raytold_jax.env
+) -> tuple[Callable, Callable]:
     """The 256-env step, un-jitted: (one step per call, SCAN_STEPS steps per call in a
     ``lax.scan``), each taking ``(key, states)``."""
-    vstep = jax.vmap(step, in_axes=(0, 0, 0, None))
+    vstep = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     n = actions.shape[0]
 
     def one(key, states):
@@ -152,10 +160,12 @@ def scan_fns(params: EnvParams, states) -> tuple[Callable, Callable]:
     return jax.jit(one), jax.jit(many)
 
 
-def batched_crowd_step(params: EnvParams, states) -> tuple[Callable, tuple]:
+def batched_crowd_step(
+    params: EnvParams, states, env: ModuleType = raytold_jax.env
+) -> tuple[Callable, tuple]:
     """One social-force step of every env in the batch ``states``, one key each: ``(fn, args)``,
     ``fn(*args)`` giving the new positions, velocities and waypoints."""
-    vcrowd = jax.vmap(crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
+    vcrowd = jax.vmap(env.crowd_step, in_axes=(0, 0, 0, 0, 0, 0, None))
 
     def crowd(keys, pos, vel, wp):
         return vcrowd(keys, pos, vel, states.obstacle_pref_speed, wp, states.active, params)
@@ -164,10 +174,12 @@ def batched_crowd_step(params: EnvParams, states) -> tuple[Callable, tuple]:
     return crowd, (keys, states.obstacle_pos, states.obstacle_vel, states.waypoints)
 
 
-def scanned_crowd_steps(params: EnvParams, states) -> tuple[Callable, tuple]:
+def scanned_crowd_steps(
+    params: EnvParams, states, env: ModuleType = raytold_jax.env
+) -> tuple[Callable, tuple]:
     """SCAN_STEPS social-force steps of the batch ``states`` in one ``lax.scan``, each step
     fed the last one's positions, velocities and waypoints: ``(fn, args)``, un-jitted."""
-    crowd, (_, *start) = batched_crowd_step(params, states)
+    crowd, (_, *start) = batched_crowd_step(params, states, env)
     n = states.active.shape[0]
 
     def run(key, pos, vel, wp):
