@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from raytold_jax.env import EnvParams
+from raytold_jax.evaluate.cli import reproduction_line
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.runner import closed_loop_trace, run_episodes
 from raytold_jax.evaluate.stats import mcnemar_exact, paired_difference_over_seeds, wilson_interval
 from raytold_jax.evaluate.suites import calibration_seeds, parse_seeds
-from raytold_jax.evaluate.table import load_results, render_table, write_table
+from raytold_jax.evaluate.table import load_results, render_table, reproduction, write_table
 from raytold_jax.planner import PlannerConfig, make_plan
 from raytold_jax.reproducibility import provenance
 
@@ -245,6 +246,50 @@ def test_table_borrows_the_reference_baseline(tmp_path):
     write_result(fresh, "mppi", better)  # its own baseline now: the reference is not used
     own = write_table(fresh, reference).read_text()
     assert "reference row" not in own and "| raytold_a0.1 | 80.0% [38, 96] | +0.00%" in own
+
+
+def test_a_fresh_row_is_compared_episode_for_episode_with_the_committed_one(tmp_path):
+    """`make eval` says whether its row reproduces the committed row of the same run: how many
+    episodes are identical in every field and how many outcomes moved; rows of another run
+    (settings or seeds) are not compared, and rows of another build are flagged."""
+    base = hand_made_episodes()
+    committed, fresh = tmp_path / "committed", tmp_path / "fresh"
+    write_result(committed, "mppi", base)
+    write_result(fresh, "mppi", base)
+    row, new = committed / "mppi.json", fresh / "mppi.json"
+    check = reproduction(json.loads(new.read_text()), json.loads(row.read_text()))
+    assert check == {
+        "differs_in": [],
+        "episodes": 5,
+        "identical": 5,
+        "outcomes_differ": 0,
+        "same_record": True,
+    }
+    assert reproduction_line(new, row).startswith(f"Reproduced {row}: all 5 episodes identical")
+
+    moved = {**base, "mean_clearance": base["mean_clearance"] + np.array([0, 0, 1e-7, 0, 0])}
+    moved["outcome"] = np.array(["success", "success", "success", "timeout", "out_of_bounds"])
+    write_result(fresh, "mppi", moved)
+    check = reproduction(json.loads(new.read_text()), json.loads(row.read_text()))
+    assert (check["identical"], check["outcomes_differ"]) == (3, 1)
+    line = reproduction_line(new, row)
+    assert line.startswith(f"Differs from {row}: 3 of 5 episodes identical in every field, 1 ")
+    assert "not expected" not in line
+
+    data = json.loads(new.read_text())
+    data["provenance"]["xla_flags"] = "--xla_cpu_max_isa=SSE4_2"
+    new.write_text(json.dumps(data))
+    assert reproduction(data, json.loads(row.read_text()))["same_record"] is False
+    assert "identical floats are not expected" in reproduction_line(new, row)
+
+    write_result(fresh, "mppi", {k: v[:4] for k, v in base.items()})  # another seed list
+    assert reproduction_line(new, row) == f"Not compared with {row}: another run (seeds differ)."
+    data = json.loads(row.read_text())
+    data["planner_config"] = {"num_samples": 256}
+    assert reproduction(data, json.loads(new.read_text()))["differs_in"] == [
+        "planner_config",
+        "seeds",
+    ]
 
 
 def test_calibration_seeds_refuse_the_suites():

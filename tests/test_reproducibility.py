@@ -1,5 +1,6 @@
-"""Results that reproduce on any x86-64 CPU (SPEC §5): the XLA:CPU pin, result records, and a
-short closed loop compared bit for bit with a committed fixture.
+"""Results that reproduce on any x86-64 CPU (SPEC §5): the XLA:CPU pin, result records, a
+short closed loop compared bit for bit with a committed fixture, and two committed Table II rows
+made again.
 
 The fixture was made under the pinned flags, with XLA's optimisations on, as every entry point
 that makes results compiles. The check runs in a fresh process under exactly those settings
@@ -13,6 +14,7 @@ a change that is meant to move floats, with
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -23,7 +25,7 @@ import numpy as np
 import pytest
 
 from raytold_jax.evaluate.runner import closed_loop_trace
-from raytold_jax.evaluate.table import comparable, render_table
+from raytold_jax.evaluate.table import comparable, render_table, reproduction
 from raytold_jax.planner import PlannerConfig, make_plan
 from raytold_jax.reproducibility import (
     PINNED_XLA_FLAGS,
@@ -176,6 +178,28 @@ def test_a_short_closed_loop_is_bit_identical_to_the_committed_fixture():
         [sys.executable, __file__, "--check"], capture_output=True, text=True, env=env
     )
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+# Slow too: a whole committed Table II row made again, as a user's `make eval` makes it (a fresh
+# process, optimised, under the pin), on whatever CPU runs the suite. MPPI in the paper's regime
+# (the baseline of the headline table) and, in the lidar regime, MPPI seeded by the policy
+# prior, whose encoder and policy run at every step: the two rows of the table that take least
+# time (about a minute each on 2 cores).
+@pytest.mark.slow
+@pytest.mark.parametrize(("method", "perception"), [("mppi", "simulator"), ("seeded", "lidar")])
+def test_a_committed_paper_row_is_made_again_episode_for_episode(method, perception, tmp_path):
+    root = Path(__file__).parents[1]
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # as a fresh shell has it
+    command = [sys.executable, "-m", "raytold_jax.evaluate", "--method", method]
+    command += ["--suite", "paper", "--perception", perception, "--results", str(tmp_path)]
+    done = subprocess.run(command, capture_output=True, text=True, env=env, cwd=root)
+    assert done.returncode == 0, done.stdout + done.stderr
+    (new,) = (tmp_path / perception / "paper").glob(f"{method}*.json")
+    committed = root / "results" / perception / "paper" / new.name
+    check = reproduction(json.loads(new.read_text()), json.loads(committed.read_text()))
+    assert check["differs_in"] == [] and check["same_record"], check
+    assert check["identical"] == check["episodes"] == 100, check
+    assert f"Reproduced results/{perception}/paper/{new.name}: all 100 episodes" in done.stdout
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--check"]:

@@ -19,7 +19,7 @@ from raytold_jax.env import EnvParams, reset
 from raytold_jax.evaluate.metrics import summarize
 from raytold_jax.evaluate.sharded import EPISODE_KEYS, run_episodes_everywhere
 from raytold_jax.evaluate.suites import SUITES, parse_seeds
-from raytold_jax.evaluate.table import format_margin, write_table
+from raytold_jax.evaluate.table import format_margin, reproduction, write_table
 from raytold_jax.planner import PERCEPTIONS, PlannerConfig, init_plan_state, make_plan
 from raytold_jax.reproducibility import PINNED_XLA_FLAGS, pin_xla_cpu, provenance
 
@@ -254,6 +254,38 @@ def evaluate(
     return result
 
 
+def reproduction_line(new: Path, committed: Path) -> str:
+    """One line on whether the row just written to ``new`` reproduces ``committed``, the
+    committed row of the same method, episode for episode (``table.reproduction``)."""
+    result, row = json.loads(new.read_text()), json.loads(committed.read_text())
+    check = reproduction(result, row)
+    if check["differs_in"]:
+        return (
+            f"Not compared with {committed}: another run ({', '.join(check['differs_in'])} differ)."
+        )
+    made = row.get("provenance") or {}
+    how = (
+        f"that row was made at commit {made.get('commit', '?')} on {made.get('cpu', '?')} with "
+        f"{made.get('devices', '?')} device(s); this run on {result['provenance']['cpu']} with "
+        f"{result['provenance']['devices']}"
+    )
+    if check["identical"] == check["episodes"]:
+        return (
+            f"Reproduced {committed}: all {check['episodes']} episodes identical in every field "
+            f"({how})."
+        )
+    expected = (
+        ""
+        if check["same_record"]
+        else "; their XLA flags or jax versions differ, so identical floats are not expected"
+    )
+    return (
+        f"Differs from {committed}: {check['identical']} of {check['episodes']} episodes "
+        f"identical in every field, {check['outcomes_differ']} outcomes differ ({how}{expected}; "
+        "docs/reproducibility.md)."
+    )
+
+
 def results_folder(
     root: str | Path, suite: str, seeds: str | None = None, perception: str | None = None
 ) -> Path:
@@ -355,3 +387,6 @@ def main(argv: list[str] | None = None) -> None:
         f"-> {folder / (method.name + '.json')}"
     )
     print((folder / "table.md").read_text())
+    committed = reference / f"{method.name}.json"
+    if folder.resolve() != reference.resolve() and committed.exists():
+        print(reproduction_line(folder / f"{method.name}.json", committed))

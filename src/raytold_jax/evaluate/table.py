@@ -77,6 +77,39 @@ def comparable(result: dict, baseline: dict) -> bool:
     return key is not None and key == match_key(baseline.get("provenance"))
 
 
+# What makes two rows the same run, besides their seeds: the method and how it was set up.
+RUN_FIELDS = ("method", "planner_config", "env_params", "ckpt")
+
+
+def reproduction(result: dict, committed: dict) -> dict[str, Any]:
+    """How a new row ``result`` compares, episode for episode, with ``committed``, a row of
+    the same run made before (``make eval`` against the row under ``results/``).
+
+    Returns ``{"differs_in": [...]}``, the ``RUN_FIELDS`` (and ``"seeds"``) in which the two
+    are not the same run, empty when they are; then also ``"episodes"``, ``"identical"`` (the
+    episodes equal in every recorded field: outcome, steps, clearances, path length),
+    ``"outcomes_differ"`` and ``"same_record"`` (``comparable``: without it, identical
+    episodes are not expected: another XLA build or flags compile other floats).
+    """
+    differs = [field for field in RUN_FIELDS if result.get(field) != committed.get(field)]
+    new, old = result["episodes"], committed["episodes"]
+    if new.get("seed") != old.get("seed") or set(new) != set(old):
+        differs.append("seeds")
+    if differs:
+        return {"differs_in": differs}
+    same = np.ones(len(new["seed"]), bool)
+    for key in new:
+        same &= np.array([a == b for a, b in zip(new[key], old[key], strict=True)])
+    outcomes = np.asarray(new["outcome"]) != np.asarray(old["outcome"])
+    return {
+        "differs_in": [],
+        "episodes": int(len(same)),
+        "identical": int(same.sum()),
+        "outcomes_differ": int(outcomes.sum()),
+        "same_record": comparable(result, committed),
+    }
+
+
 def render_table(results: dict[str, dict[str, Any]]) -> str:
     """Markdown in the paper's Table II layout; rates with 95% Wilson intervals, Improv. columns
     relative to MPPI (success and safety margin: relative gain; collision: relative reduction),
