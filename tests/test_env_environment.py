@@ -201,6 +201,21 @@ def test_reaching_the_goal_terminates(params, jit_step, helpers):
     assert float(reward) > 250  # the 300 goal bonus
 
 
+def test_success_needs_the_goal_within_its_radius(params, jit_step, helpers):
+    """SPEC §1: success (and the +300 bonus) when d_goal < 0.7 m, not at 0.8 m."""
+    # Parked (speed 0, zero action) in an empty arena: the ego stays where it is.
+    _, _, reward, done, info = _one_step(
+        jit_step, params, helpers.empty_state(params, (18.2, 0.0, 0.0, 0.0))
+    )
+    assert not done and _outcome(info) == []  # d_goal = 0.8
+    assert float(reward) == pytest.approx(-0.8, abs=1e-5)  # -d_goal alone: no bonus
+    _, _, reward, done, info = _one_step(
+        jit_step, params, helpers.empty_state(params, (18.35, 0.0, 0.0, 0.0))
+    )
+    assert done and _outcome(info) == ["success"]  # d_goal = 0.65
+    assert float(reward) == pytest.approx(300.0 - 0.65, abs=1e-4)
+
+
 def test_outcome_priority(params, jit_step, helpers):
     # Collision and out of bounds in the same step: collision.
     s = helpers.with_obstacle(helpers.empty_state(params, (0.05, 0.0, np.pi, 1.0)), 0, (0.4, 0.0))

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -248,6 +249,34 @@ def test_table_borrows_the_reference_baseline(tmp_path):
     assert "reference row" not in own and "| raytold_a0.1 | 80.0% [38, 96] | +0.00%" in own
 
 
+def test_table_improvements_and_mcnemar_pair_by_seed(tmp_path):
+    """SPEC §5: Improv. against MPPI is a gain for success and safety margin and a reduction
+    for collision; the McNemar test pairs episodes by seed, not by position in the file."""
+    s, c, t, o = "success", "collision", "timeout", "out_of_bounds"
+    base = {
+        **hand_made_episodes(),
+        "outcome": np.array([s, c, c, t, o]),
+        "min_clearance": np.full(5, 0.2),
+    }
+    method = {
+        **hand_made_episodes(),
+        "outcome": np.array([s, s, s, c, o]),
+        "min_clearance": np.full(5, 0.4),
+    }
+    method = {key: value[::-1] for key, value in method.items()}  # seeds 4, 3, 2, 1, 0
+    write_result(tmp_path, "mppi", base)
+    write_result(tmp_path, "raytold_a0.1", method)
+    table = write_table(tmp_path).read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| raytold_a0.1 |"))
+    cells = [cell.strip() for cell in row.split("|")[1:-1]]
+    assert cells[1].startswith("60.0%") and cells[2] == "+200.00%"  # (0.6 - 0.2) / 0.2
+    assert cells[3].startswith("20.0%") and cells[4] == "+50.00%"  # (0.4 - 0.2) / 0.4 fewer
+    assert cells[5] == "0.40 m" and cells[6] == "+100.00%"  # (0.4 - 0.2) / 0.2
+    # By seed, seeds 1 and 2 succeed for the method only and none for MPPI only:
+    # p = 2 * (1/2)^2 = 0.5.
+    assert cells[9] == "0.5 (2/0)"
+
+
 def test_a_fresh_row_is_compared_episode_for_episode_with_the_committed_one(tmp_path):
     """`make eval` says whether its row reproduces the committed row of the same run: how many
     episodes are identical in every field and how many outcomes moved; rows of another run
@@ -329,6 +358,42 @@ def test_scenarios_are_paired_across_planners():
     for run in runs:
         assert set(run["outcome"]) <= {"success", "collision", "out_of_bounds", "timeout"}
         assert np.all(run["steps"] <= 20)
+
+
+def test_runner_metrics_of_a_full_throttle_drive_and_a_parked_ego():
+    """SPEC §5: steps, path length and clearances per episode, from the bicycle model by hand
+    (full throttle in an empty arena) and from the start state (parked among frozen obstacles)."""
+    from raytold_jax.evaluate.runner import start_scenarios
+
+    def full_throttle(params, state, key):
+        return jnp.array([3.0, 0.0]), state
+
+    def parked(params, state, key):
+        return jnp.zeros(2), state
+
+    empty = EnvParams(n_obstacles_min=0, n_obstacles_max=0, max_steps=100)
+    # Speed after step i is min(0.3 i, 3) and a step moves by the speed before it: 1.35 m in the
+    # first 10 steps, then 0.3 m each, so x = 2.35 + 0.3 (n - 10). d_goal < 0.7 needs x > 18.3:
+    # n = 64 (x = 18.55; x = 18.25 at n = 63), after 17.55 m.
+    drive = run_episodes(full_throttle, None, [0, 1], empty, horizon=5, chunk=10, progress=False)
+    assert drive["outcome"].tolist() == ["success", "success"]
+    np.testing.assert_array_equal(drive["steps"], [64, 64])
+    np.testing.assert_allclose(drive["path_length"], [17.55, 17.55], rtol=1e-5)
+    np.testing.assert_array_equal(drive["min_clearance"], [np.inf, np.inf])
+
+    # Zero preferred speed (so zero velocity and a zero speed cap) and no random force: the
+    # crowd stays where reset put it, as does the parked ego at (1, 0).
+    frozen = EnvParams(pref_speed_min=0.0, pref_speed_max=0.0, random_force_std=0.0, max_steps=20)
+    seeds = [0, 1]
+    _, start, _ = start_scenarios(seeds, frozen, horizon=5)
+    gaps = np.linalg.norm(np.asarray(start.obstacle_pos, np.float64) - [1.0, 0.0], axis=-1) - 0.4
+    expected = np.where(np.asarray(start.active), gaps, np.inf).min(axis=1)
+    stay = run_episodes(parked, None, seeds, frozen, horizon=5, chunk=10, progress=False)
+    assert stay["outcome"].tolist() == ["timeout", "timeout"]
+    np.testing.assert_array_equal(stay["steps"], [20, 20])
+    np.testing.assert_allclose(stay["min_clearance"], expected, rtol=1e-5)
+    np.testing.assert_allclose(stay["mean_clearance"], expected, rtol=1e-5)
+    np.testing.assert_array_equal(stay["path_length"], [0.0, 0.0])
 
 
 # Bit-equality across batch sizes is a property of the code XLA generates for results: under

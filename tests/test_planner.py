@@ -281,3 +281,67 @@ def test_config_validation_names_the_field():
             PlannerConfig(**kwargs)
     # Any real number is a scale, numpy scalars included.
     assert PlannerConfig(method="raytold", value_scale=np.float32(1.5)).value_scale == 1.5
+
+
+def test_planner_config_defaults_are_the_papers():
+    """SPEC §2: the MPPI baseline is K = 256, H = 30, M = 3, lambda = 1.0, gamma = 0.99."""
+    cfg = PlannerConfig()
+    assert (cfg.num_samples, cfg.horizon, cfg.iterations) == (256, 30, 3)
+    assert cfg.temperature == 1.0 and cfg.gamma == 0.99
+
+
+def test_weights_are_the_softmax_of_returns_over_the_temperature():
+    """SPEC §2: MPPI's weights are softmax(R / lambda)."""
+    w = mppi_weights(jnp.array([0.0, -2.0]), 2.0)
+    # R / lambda = (0, -1): weights 1 / (1 + e^-1) and e^-1 / (1 + e^-1).
+    e = np.exp(-1.0)
+    np.testing.assert_allclose(w, [1.0 / (1.0 + e), e / (1.0 + e)], rtol=1e-6)
+
+
+def test_warm_start_is_last_plan_shifted_one_step_before_sampling():
+    """SPEC §2: the mean is warm-started by a one-step shift (at the start of the call, the
+    last action repeated), so a noise-free plan acts on the second row of the last mean."""
+    cfg = PlannerConfig(
+        num_samples=8, horizon=5, iterations=1, noise_std=(0.0, 0.0), anchor_samples=False
+    )
+    last = np.array([[-1.0, 0.1], [-0.5, 0.2], [0.0, 0.3], [0.5, 0.4], [1.0, 0.5]], np.float32)
+    state = init_plan_state(observe(hand_made_state([]), PARAMS), cfg)
+    state = state.replace(mean=jnp.asarray(last))
+    action, after = jax.jit(make_plan(cfg, PARAMS))(None, state, jax.random.PRNGKey(0))
+    # Every sample is the shifted mean itself: the weighted mean is that sequence again.
+    shifted = np.concatenate([last[1:], last[-1:]])
+    np.testing.assert_allclose(after.mean, shifted, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(action, [-0.5, 0.2], rtol=1e-6)
+
+
+def test_lidar_hypotheses_follow_the_heading():
+    """SPEC §2: a lidar hypothesis sits at p + (range + 0.4) along its beam, beam 0 along the
+    heading, with the beam's hit velocity."""
+    state = hand_made_state([[10.0, 3.0]], velocities=[[0.5, -0.2]], ego=(10.0, 0.0, np.pi / 2, 0))
+    hyp = hypotheses_from_observation(observe(state, PARAMS), PARAMS)
+    # Heading +y: beam 0 meets the disc 3 - 0.4 = 2.6 m out; centre (10, 0) + 3.0 * (0, 1).
+    assert bool(hyp.valid[0])
+    np.testing.assert_allclose(hyp.centres[0], [10.0, 3.0], atol=1e-5)
+    np.testing.assert_allclose(hyp.velocities[0], [0.5, -0.2], atol=1e-7)
+
+
+def test_rollout_return_is_the_discounted_sum_of_the_envs_rewards():
+    """SPEC §2: the running reward is the env's reward on predicted states, summed with
+    gamma^tau from tau = 0; without obstacles d_obs is the LiDAR's maximum range."""
+    obs = observe(hand_made_state([], ego=(1.0, 0.0, 0.0, 2.0)), PARAMS)
+    hyp = hypotheses_from_observation(obs, PARAMS)
+    assert not bool(hyp.valid.any())
+    cfg = PlannerConfig(horizon=3)
+    ret, final, failed, _ = rollout(
+        obs[:4], jnp.array([19.0, 0.0]), hyp, jnp.zeros((1, 3, 2)), cfg, PARAMS
+    )
+    # At 2 m/s the ego reaches x = 1.2, 1.4, 1.6. Each step: -d_goal (17.8, 17.6, 17.4),
+    # no collision, side -15 exp(-4 * 10) (~6e-17), speed 0.5 * 2 (d_goal >= 2),
+    # progress 5 * 1 * 2, no goal bonus.
+    side = -15.0 * np.exp(-40.0)
+    rewards = np.array([-17.8, -17.6, -17.4]) + side + 1.0 + 10.0  # -6.8, -6.6, -6.4
+    expected = rewards[0] + 0.99 * rewards[1] + 0.99**2 * rewards[2]
+    assert expected == pytest.approx(-19.60664)
+    np.testing.assert_allclose(ret, [expected], rtol=1e-6)
+    np.testing.assert_allclose(final, [[1.6, 0.0, 0.0, 2.0]], atol=1e-6)
+    assert not bool(failed[0])

@@ -9,15 +9,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from raytold_jax import told
 from raytold_jax.env import EnvParams, observe, reset, split_observation
 from raytold_jax.planner import (
+    Hypotheses,
     PlannerConfig,
     hypotheses_from_observation,
     init_plan_state,
     make_plan,
     terminal_observations,
 )
-from raytold_jax.planner.mppi import optimise
+from raytold_jax.planner.latent import policy_sequence
+from raytold_jax.planner.mppi import optimise, physics_scores
 from raytold_jax.told import TOLDConfig, init_params
 from raytold_jax.told.normalize import normalize_observation
 from raytold_jax.train.config import preset
@@ -263,3 +266,86 @@ def test_a_nan_warm_start_restarts_from_zeros(scene, smoke_model_params):
     action, next_state = plan(None, poisoned, key)
     np.testing.assert_array_equal(np.asarray(action), np.asarray(clean_action))
     assert np.all(np.isfinite(np.asarray(next_state.mean)))
+
+
+def test_policy_sequence_unrolls_the_policy_in_latent_space(scene, smoke_model_params, helpers):
+    """SPEC §2: u^pi is a_k = pi(z_k), z_{k+1} = d(z_k, a_k) from z_0 = h(x_t), H steps."""
+    obs, _ = scene
+    noisy = helpers.perturbed(smoke_model_params, scale=0.3, seed=5)
+    horizon = 6
+    z = told.encode(noisy, obs, MODEL_CFG)
+    expected = []
+    for _ in range(horizon):
+        action = told.policy_mean(noisy, z, MODEL_CFG)
+        expected.append(np.asarray(action))
+        z = told.latent_step(noisy, z, action, MODEL_CFG)
+    expected = np.stack(expected)
+    u_pi = policy_sequence(noisy, obs, horizon, MODEL_CFG)
+    assert u_pi.shape == (horizon, 2)
+    np.testing.assert_allclose(u_pi, expected, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(expected, expected[0], atol=1e-4)  # the latent state moves on
+
+
+def test_terminal_scan_sees_the_hypotheses_predicted_to_t_plus_h_at_true_radius():
+    """SPEC §2: x_{k,H} is a scan from s_{k,H} against the obstacles predicted to t + H, with
+    the true radius (not the rollouts' inflation)."""
+    cfg = PlannerConfig(num_samples=1, horizon=10)  # lidar regime: rollouts inflate by -0.2
+    assert cfg.inflation != 0.0
+    hyp = Hypotheses(
+        centres=jnp.array([[8.0, 0.0], [3.0, 0.0]]),
+        velocities=jnp.array([[-1.0, 0.0], [0.0, 0.0]]),
+        valid=jnp.array([True, False]),  # the second, in beam 0's way, is no hypothesis
+    )
+    final = jnp.array([[1.0, 0.0, 0.0, 0.0]])
+    terminal = terminal_observations(final, jnp.array([19.0, 0.0]), hyp, cfg, PARAMS)[0]
+    parts = split_observation(terminal, PARAMS.n_beams)
+    # After H dt = 1 s the disc is at (7, 0): beam 0 meets it 7 - 1 - 0.4 = 5.6 m out.
+    np.testing.assert_allclose(parts["ranges"][0], 5.6, atol=1e-5)
+    np.testing.assert_allclose(parts["hit_velocities"][0], [-1.0, 0.0])
+    # Straight behind sees nothing.
+    back = PARAMS.n_beams // 2
+    assert parts["ranges"][back] == PARAMS.lidar_range
+    np.testing.assert_array_equal(parts["hit_velocities"][back], [0.0, 0.0])
+    np.testing.assert_allclose(parts["ego"], final[0])
+    np.testing.assert_allclose(parts["goal_delta"], [18.0, 0.0])
+
+
+def test_terminal_value_adds_gamma_h_phi_to_live_rollouts_only(monkeypatch):
+    """SPEC §2: R_k += gamma^H Phi for a live rollout; a collided one (as the code documents)
+    keeps scoring its crash step forever, gamma^H r_crash / (1 - gamma), with no Phi."""
+
+    def phi(params, terminal_obs, model_cfg, heads="mean"):
+        return jnp.full(terminal_obs.shape[0], 100.0)
+
+    monkeypatch.setattr("raytold_jax.planner.latent.terminal_value", phi)
+    horizon, gamma = 10, 0.99
+    mppi = PlannerConfig(num_samples=2, horizon=horizon, inflation=0.0)
+    raytold = mppi.replace(method="raytold")
+    ego = jnp.array([1.0, 0.0, 0.0, 3.0])
+    goal = jnp.array([19.0, 0.0])
+    hyp = Hypotheses(
+        centres=jnp.array([[4.0, 0.0]]), velocities=jnp.zeros((1, 2)), valid=jnp.array([True])
+    )
+    straight = jnp.zeros((1, horizon, 2))
+    braking = straight.at[:, :, 0].set(-3.0)  # stops at x = 2.65, 0.95 m short of the disc
+    actions = jnp.concatenate([straight, braking])
+    base, _ = physics_scores(None, ego, goal, hyp, actions, mppi, PARAMS, None)
+    valued, parts = physics_scores(None, ego, goal, hyp, actions, raytold, PARAMS, None)
+    np.testing.assert_array_equal(parts["failed"], [True, False])
+    np.testing.assert_allclose(valued - base, [0.0, gamma**horizon * 100.0], atol=1e-3)
+    assert gamma**horizon * 100.0 == pytest.approx(90.438, abs=1e-3)
+
+    # The crash by hand: at 3 m/s x_n = 1 + 0.3 n; the clearance 2.6 - 0.3 n first drops
+    # below 0.1 at n = 9 (x = 3.7, -0.1 m inside), scored stopped: -d_goal - 120 - 15 e^0.4
+    # (a rollout's clearance goes negative inside a disc, the env's never: known_limits.md).
+    n = np.arange(1, horizon + 1)
+    x = 1.0 + 0.3 * n
+    clearance = np.abs(4.0 - x) - 0.4
+    crash = int(np.argmax(clearance < 0.1))
+    assert n[crash] == 9
+    live = -(19.0 - x[:crash]) - 15.0 * np.exp(-4.0 * clearance[:crash]) + 0.5 * 3.0 + 5.0 * 3.0
+    crashed = -(19.0 - x[crash]) - 120.0 - 15.0 * np.exp(-4.0 * clearance[crash])
+    rewards = np.concatenate([live, np.full(horizon - crash, crashed)])
+    expected = np.sum(gamma ** (n - 1) * rewards) + gamma**horizon * crashed / (1.0 - gamma)
+    np.testing.assert_allclose(base[0], expected, rtol=1e-5)
+    np.testing.assert_allclose(valued[0], expected, rtol=1e-5)
