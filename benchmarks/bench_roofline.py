@@ -673,7 +673,7 @@ def main() -> None:
     timed = interleaved(timers, repeats, numbers)
     profiles["shapes"] = {
         "value": value_dots,
-        "alone": {shape: timed.pop(shape).median / DOTS_PER_CALL for shape in value_dots},
+        "alone": {shape: timed.pop(shape).best / DOTS_PER_CALL for shape in value_dots},
     }
 
     cache = None if quick else compile_cache_runs()
@@ -730,8 +730,9 @@ def value_shapes_text(profiles: dict, value_cost: dict, mm_peak: float, tr_peak:
         f"The fused value pass runs {sum(uses.values())} `dot_general`s "
         f"({len(uses)} shapes, {value_cost['dot_flops'] / 1e9:.3g} GFLOP). Each shape "
         f"was timed as {DOTS_PER_CALL} independent copies in one program, round-robin with the "
-        "pieces and the ceilings above: the rate XLA:CPU's matmul reaches at the model's "
-        f"shapes. At those rates the pass's dots take {fmt_ms(dots_s)}: "
+        "pieces and the ceilings above, and its fastest repeat taken, as for the ceilings: the "
+        "rate XLA:CPU's matmul reaches at the model's shapes. At those rates the pass's dots "
+        f"take {fmt_ms(dots_s)}: "
         f"{_gflops(value_cost['dot_flops'] / dots_s)} GFLOP/s, "
         f"{value_cost['dot_flops'] / dots_s / mm_peak:.0%} of the matmul ceiling. With the rest "
         f"of its FLOPs at the matmul ceiling and its transcendentals at the exp/sqrt ceiling "
@@ -823,12 +824,17 @@ def render(
     mm_names = [n for n in names if n.startswith("ceiling: fp32 matmul")]
     ew_name = next(n for n in names if n.startswith("ceiling: elementwise"))
     bw_name = next(n for n in names if n.startswith("ceiling: streaming"))
-    mm_rates = {n: costs[n]["flops"] / timed[n].median for n in mm_names}
+    # A ceiling is the most this machine was seen to do: its fastest repeat, so that a bound
+    # built on it is a floor under the piece's time even when the host's speed swings (the
+    # pieces keep their medians). The streaming kernel swings most: 17-31 GB/s as a median in
+    # this rotation, 42-57 GB/s timed in a smaller process (docs/roofline.md).
+    mm_rates = {n: costs[n]["flops"] / timed[n].best for n in mm_names}
     mm_peak = max(mm_rates.values())
     ew_c = costs[ew_name]
-    tr_peak = ew_c["transcendentals"] / timed[ew_name].median
-    ew_bw = ew_c["bytes"] / timed[ew_name].median
-    bw_peak = costs[bw_name]["bytes"] / timed[bw_name].median
+    tr_peak = ew_c["transcendentals"] / timed[ew_name].best
+    ew_bw = ew_c["bytes"] / timed[ew_name].best
+    bw_peak = costs[bw_name]["bytes"] / timed[bw_name].best
+    bw_median = costs[bw_name]["bytes"] / timed[bw_name].median
     rows, bound, compute_of, binds_of = [], {}, {}, {}
     for name in (n for n in names if not n.startswith("ceiling: ")):
         c, t = costs[name], timed[name].median
@@ -1081,21 +1087,22 @@ def render(
         COMMAND,
         [
             f"XLA flags, the pin and the host devices: `{os.environ.get('XLA_FLAGS', '')}`. "
-            f"Medians of {repeats} "
-            "repeats; every piece and the ceilings timed round-robin in one process, so the "
-            "fractions are ratios under the same load. Model: the shipped "
+            f"Pieces: medians of {repeats} repeats; ceilings: the fastest of their {repeats} "
+            "(the most the machine was seen to do, so that every bound is a floor); every piece "
+            "and the ceilings timed round-robin in one process. Model: the shipped "
             f"`{info['ckpt']}` (MLP {info['model_cfg'].hidden_dim}, latent "
             f"{info['model_cfg'].latent_dim}, {info['model_cfg'].num_q} Q heads). FLOPs, "
             "transcendentals and bytes are XLA's cost analysis of the compiled program with "
             "every scan unrolled; the matmul share is from the jaxpr's `dot_general`s.",
             "",
-            "Ceilings (same process, interleaved): fp32 matmul "
+            "Ceilings (same process, interleaved, fastest repeat): fp32 matmul "
             + ", ".join(f"{n.split()[-1]} {_gflops(r)} GFLOP/s" for n, r in mm_rates.items())
             + f", the faster is the ceiling: **{_gflops(mm_peak)} GFLOP/s**; elementwise "
             f"sqrt(exp(-x²) + x) over {ELEMENTWISE_N} fp32: **{_gflops(tr_peak)} G "
             f"transcendentals/s** ({ew_bw / 1e9:.3g} GB/s of bytes accessed); streaming "
             f"v * 1.5 + 0.5 over {STREAM_N} fp32 (4 MiB in and out, the size of a (256, 60, 60) "
-            f"intermediate): **{bw_peak / 1e9:.3g} GB/s** of bytes accessed.",
+            f"intermediate): **{bw_peak / 1e9:.3g} GB/s** of bytes accessed "
+            f"({bw_median / 1e9:.3g} GB/s as a median).",
             "",
             "'Roofline bound': the larger of the piece's compute time (its FLOPs at the matmul "
             "ceiling, the CPU's FMA peak and so an upper bound for any arithmetic, plus its "
