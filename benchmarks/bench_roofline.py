@@ -826,8 +826,8 @@ def render(
     bw_name = next(n for n in names if n.startswith("ceiling: streaming"))
     # A ceiling is the most this machine was seen to do: its fastest repeat, so that a bound
     # built on it is a floor under the piece's time even when the host's speed swings (the
-    # pieces keep their medians). The streaming kernel swings most: 17-31 GB/s as a median in
-    # this rotation, 42-57 GB/s timed in a smaller process (docs/roofline.md).
+    # pieces keep their medians). The streaming kernel swings most: 43-54 GB/s as a median in
+    # this rotation against 54-61 as its best, 17-31 in --quick runs (docs/roofline.md).
     mm_rates = {n: costs[n]["flops"] / timed[n].best for n in mm_names}
     mm_peak = max(mm_rates.values())
     ew_c = costs[ew_name]
@@ -1105,7 +1105,7 @@ def render(
             f"({bw_median / 1e9:.3g} GB/s as a median).",
             "",
             "'Roofline bound': the larger of the piece's compute time (its FLOPs at the matmul "
-            "ceiling, the CPU's FMA peak and so an upper bound for any arithmetic, plus its "
+            "ceiling, the faster large matmul's best rate, plus its "
             "transcendentals at the exp/sqrt ceiling) and its memory time (its bytes accessed at "
             "the bandwidth ceiling; left out for pieces with "
             f"{MEMORY_TERM_MAX_MATMUL_SHARE:.0%} or more of their FLOPs in matmuls, whose byte "

@@ -202,18 +202,18 @@ def test_reaching_the_goal_terminates(params, jit_step, helpers):
 
 
 def test_success_needs_the_goal_within_its_radius(params, jit_step, helpers):
-    """SPEC §1: success (and the +300 bonus) when d_goal < 0.7 m, not at 0.8 m."""
+    """SPEC §1: success (and the +300 bonus) when d_goal < 0.7 m, not at 0.71 m."""
     # Parked (speed 0, zero action) in an empty arena: the ego stays where it is.
     _, _, reward, done, info = _one_step(
-        jit_step, params, helpers.empty_state(params, (18.2, 0.0, 0.0, 0.0))
+        jit_step, params, helpers.empty_state(params, (18.29, 0.0, 0.0, 0.0))
     )
-    assert not done and _outcome(info) == []  # d_goal = 0.8
-    assert float(reward) == pytest.approx(-0.8, abs=1e-5)  # -d_goal alone: no bonus
+    assert not done and _outcome(info) == []  # d_goal = 0.71
+    assert float(reward) == pytest.approx(-0.71, abs=1e-5)  # -d_goal alone: no bonus
     _, _, reward, done, info = _one_step(
-        jit_step, params, helpers.empty_state(params, (18.35, 0.0, 0.0, 0.0))
+        jit_step, params, helpers.empty_state(params, (18.31, 0.0, 0.0, 0.0))
     )
-    assert done and _outcome(info) == ["success"]  # d_goal = 0.65
-    assert float(reward) == pytest.approx(300.0 - 0.65, abs=1e-4)
+    assert done and _outcome(info) == ["success"]  # d_goal = 0.69
+    assert float(reward) == pytest.approx(300.0 - 0.69, abs=1e-4)
 
 
 def test_outcome_priority(params, jit_step, helpers):

@@ -294,7 +294,9 @@ def test_a_fresh_row_is_compared_episode_for_episode_with_the_committed_one(tmp_
         "outcomes_differ": 0,
         "same_record": True,
     }
-    assert reproduction_line(new, row).startswith(f"Reproduced {row}: all 5 episodes identical")
+    line = reproduction_line(new, row)
+    assert line.startswith(f"Reproduced {row}: all 5 episodes identical")
+    assert line.endswith(" device(s)).")
 
     moved = {**base, "mean_clearance": base["mean_clearance"] + np.array([0, 0, 1e-7, 0, 0])}
     moved["outcome"] = np.array(["success", "success", "success", "timeout", "out_of_bounds"])
@@ -309,7 +311,14 @@ def test_a_fresh_row_is_compared_episode_for_episode_with_the_committed_one(tmp_
     data["provenance"]["xla_flags"] = "--xla_cpu_max_isa=SSE4_2"
     new.write_text(json.dumps(data))
     assert reproduction(data, json.loads(row.read_text()))["same_record"] is False
-    assert "identical floats are not expected" in reproduction_line(new, row)
+    assert "their XLA flags or jax versions differ" in reproduction_line(new, row)
+    data["provenance"] = {**json.loads(row.read_text())["provenance"], "commit": "0123456789ab"}
+    new.write_text(json.dumps(data))
+    assert "the code changed since that commit" in reproduction_line(new, row)
+    old_row = json.loads(row.read_text())
+    del old_row["provenance"]  # a row made before the records existed
+    row.write_text(json.dumps(old_row))
+    assert "no record of how it was made" in reproduction_line(new, row)
 
     write_result(fresh, "mppi", {k: v[:4] for k, v in base.items()})  # another seed list
     assert reproduction_line(new, row) == f"Not compared with {row}: another run (seeds differ)."
@@ -319,6 +328,8 @@ def test_a_fresh_row_is_compared_episode_for_episode_with_the_committed_one(tmp_
         "planner_config",
         "seeds",
     ]
+    del data["episodes"]["path_length"]  # a row of another format
+    assert reproduction(data, json.loads(new.read_text()))["differs_in"][-1] == "episode fields"
 
 
 def test_calibration_seeds_refuse_the_suites():

@@ -189,7 +189,10 @@ def test_a_short_closed_loop_is_bit_identical_to_the_committed_fixture():
 @pytest.mark.parametrize(("method", "perception"), [("mppi", "simulator"), ("seeded", "lidar")])
 def test_a_committed_paper_row_is_made_again_episode_for_episode(method, perception, tmp_path):
     root = Path(__file__).parents[1]
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # as a fresh shell has it
+    # As a fresh shell has it, on the CPU: no XLA flags, none of the project's switches (the
+    # pin's off switch, the cache's, a multi-host launch's).
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS" and not k.startswith("RAYTOLD_")}
+    env["JAX_PLATFORMS"] = "cpu"
     command = [sys.executable, "-m", "raytold_jax.evaluate", "--method", method]
     command += ["--suite", "paper", "--perception", perception, "--results", str(tmp_path)]
     done = subprocess.run(command, capture_output=True, text=True, env=env, cwd=root)

@@ -267,18 +267,23 @@ def reproduction_line(new: Path, committed: Path) -> str:
     how = (
         f"that row was made at commit {made.get('commit', '?')} on {made.get('cpu', '?')} with "
         f"{made.get('devices', '?')} device(s); this run on {result['provenance']['cpu']} with "
-        f"{result['provenance']['devices']}"
+        f"{result['provenance']['devices']} device(s)"
     )
     if check["identical"] == check["episodes"]:
         return (
             f"Reproduced {committed}: all {check['episodes']} episodes identical in every field "
             f"({how})."
         )
-    expected = (
-        ""
-        if check["same_record"]
-        else "; their XLA flags or jax versions differ, so identical floats are not expected"
-    )
+    if not made:
+        expected = (
+            "; that row has no record of how it was made, so identical floats are not expected"
+        )
+    elif not check["same_record"]:
+        expected = "; their XLA flags or jax versions differ, so identical floats are not expected"
+    elif made.get("commit") != result["provenance"].get("commit"):
+        expected = "; the code changed since that commit may compute other floats"
+    else:
+        expected = ""
     return (
         f"Differs from {committed}: {check['identical']} of {check['episodes']} episodes "
         f"identical in every field, {check['outcomes_differ']} outcomes differ ({how}{expected}; "

@@ -83,18 +83,22 @@ RUN_FIELDS = ("method", "planner_config", "env_params", "ckpt")
 
 def reproduction(result: dict, committed: dict) -> dict[str, Any]:
     """How a new row ``result`` compares, episode for episode, with ``committed``, a row of
-    the same run made before (``make eval`` against the row under ``results/``).
+    the same run made before (``make eval`` against the row under ``results/``). Both are
+    rows as loaded from their JSON files (lists, not tuples or arrays).
 
-    Returns ``{"differs_in": [...]}``, the ``RUN_FIELDS`` (and ``"seeds"``) in which the two
-    are not the same run, empty when they are; then also ``"episodes"``, ``"identical"`` (the
-    episodes equal in every recorded field: outcome, steps, clearances, path length),
-    ``"outcomes_differ"`` and ``"same_record"`` (``comparable``: without it, identical
-    episodes are not expected: another XLA build or flags compile other floats).
+    Returns ``{"differs_in": [...]}``, the ``RUN_FIELDS`` (and ``"seeds"``, ``"episode
+    fields"``) in which the two are not the same run, empty when they are; then also
+    ``"episodes"``, ``"identical"`` (the episodes equal in every recorded field: outcome,
+    steps, clearances, path length), ``"outcomes_differ"`` and ``"same_record"``
+    (``comparable``: without it, identical episodes are not expected: another XLA build or
+    flags compile other floats).
     """
     differs = [field for field in RUN_FIELDS if result.get(field) != committed.get(field)]
     new, old = result["episodes"], committed["episodes"]
-    if new.get("seed") != old.get("seed") or set(new) != set(old):
+    if new.get("seed") != old.get("seed"):
         differs.append("seeds")
+    if set(new) != set(old):
+        differs.append("episode fields")
     if differs:
         return {"differs_in": differs}
     same = np.ones(len(new["seed"]), bool)
