@@ -14,7 +14,7 @@ import pytest
 from raytold_jax.env import EnvParams
 from raytold_jax.evaluate.cli import reproduction_line
 from raytold_jax.evaluate.metrics import summarize
-from raytold_jax.evaluate.runner import closed_loop_trace, run_episodes
+from raytold_jax.evaluate.runner import closed_loop_trace, run_episodes, start_scenarios
 from raytold_jax.evaluate.stats import mcnemar_exact, paired_difference_over_seeds, wilson_interval
 from raytold_jax.evaluate.suites import calibration_seeds, parse_seeds
 from raytold_jax.evaluate.table import load_results, render_table, reproduction, write_table
@@ -374,7 +374,6 @@ def test_scenarios_are_paired_across_planners():
 def test_runner_metrics_of_a_full_throttle_drive_and_a_parked_ego():
     """SPEC §5: steps, path length and clearances per episode, from the bicycle model by hand
     (full throttle in an empty arena) and from the start state (parked among frozen obstacles)."""
-    from raytold_jax.evaluate.runner import start_scenarios
 
     def full_throttle(params, state, key):
         return jnp.array([3.0, 0.0]), state

@@ -168,14 +168,20 @@ def compare_with_fixture() -> list[str]:
     return problems
 
 
+def fresh_shell() -> dict[str, str]:
+    """The environment of a child process as a fresh shell on the CPU has it: no XLA flags and
+    none of the project's switches (the pin's off switch, the cache's, a multi-host launch's)."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS" and not k.startswith("RAYTOLD_")}
+    return {**env, "JAX_PLATFORMS": "cpu"}
+
+
 # Slow: the one check that must compile with XLA's optimisations on, as results are made, so it
 # runs with the long tests (``make test-slow``), which compile that way too.
 @pytest.mark.slow
 @pytest.mark.skipif(not CKPT.exists(), reason="needs the shipped checkpoint")
 def test_a_short_closed_loop_is_bit_identical_to_the_committed_fixture():
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # as a fresh shell has it
     done = subprocess.run(
-        [sys.executable, __file__, "--check"], capture_output=True, text=True, env=env
+        [sys.executable, __file__, "--check"], capture_output=True, text=True, env=fresh_shell()
     )
     assert done.returncode == 0, done.stdout + done.stderr
 
@@ -189,13 +195,9 @@ def test_a_short_closed_loop_is_bit_identical_to_the_committed_fixture():
 @pytest.mark.parametrize(("method", "perception"), [("mppi", "simulator"), ("seeded", "lidar")])
 def test_a_committed_paper_row_is_made_again_episode_for_episode(method, perception, tmp_path):
     root = Path(__file__).parents[1]
-    # As a fresh shell has it, on the CPU: no XLA flags, none of the project's switches (the
-    # pin's off switch, the cache's, a multi-host launch's).
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS" and not k.startswith("RAYTOLD_")}
-    env["JAX_PLATFORMS"] = "cpu"
     command = [sys.executable, "-m", "raytold_jax.evaluate", "--method", method]
     command += ["--suite", "paper", "--perception", perception, "--results", str(tmp_path)]
-    done = subprocess.run(command, capture_output=True, text=True, env=env, cwd=root)
+    done = subprocess.run(command, capture_output=True, text=True, env=fresh_shell(), cwd=root)
     assert done.returncode == 0, done.stdout + done.stderr
     (new,) = (tmp_path / perception / "paper").glob(f"{method}*.json")
     committed = root / "results" / perception / "paper" / new.name
