@@ -12,6 +12,7 @@ SUITE ?= paper
 PERCEPTION ?= simulator
 SEEDS ?=
 CKPT ?=
+FORCE ?=
 BENCH_OUT ?= runs/bench_gpu
 
 .PHONY: setup test test-slow test-all lint format train eval reproduce bench bench-env \
@@ -60,7 +61,7 @@ eval: $(STAMP)
 		--perception $(PERCEPTION) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CKPT),--ckpt $(CKPT))
 
 reproduce: $(STAMP)
-	$(PY) experiments/reproduce.py $(if $(CKPT),--ckpt $(CKPT))
+	$(PY) experiments/reproduce.py $(if $(CKPT),--ckpt $(CKPT)) $(if $(FORCE),--force)
 
 bench: bench-env bench-plan bench-train bench-raytold bench-roofline
 

@@ -1015,8 +1015,22 @@ def render(
         f"{binds_of[name_of('MPPI plan')]} binds MPPI. MPPI runs at {mp_b / mp:.0%} of its "
         f"roofline speed and RAY-TOLD at {rt_b / rt:.0%}. With the value pass at the matmul "
         f"rate of its own shapes (next goal), RAY-TOLD's bound is "
-        f"{fmt_ms(plan_bound_at_shapes)}, {plan_bound_at_shapes / mp_b:.1f}x MPPI's. Figure "
-        f"left: {rt / mp / GOAL_RATIO:.2f}x.",
+        f"{fmt_ms(plan_bound_at_shapes)}, {plan_bound_at_shapes / mp_b:.1f}x MPPI's. "
+        # RAY-TOLD runs all of MPPI's plan (the same K x H rollouts and weighting, from the same
+        # code) and, after each rollout, a value pass: so its time is at least MPPI's plus the
+        # value passes' floor, whatever either plan's speed.
+        f"RAY-TOLD runs every step of MPPI's plan, and after each rollout a value pass that "
+        f"waits on it: the {iterations} passes' floor alone ({fmt_ms(value_floor)}) is "
+        f"{value_floor / mp:.2f}x MPPI's whole plan as measured, so RAY-TOLD takes at least "
+        f"{1 + value_floor / mp:.2f}x MPPI's time "
+        + (
+            "while its rollouts run no faster than MPPI's own: out of reach, the matmul rate "
+            "of the model's shapes binds, unless MPPI is made slower (the ratio falls to "
+            f"{GOAL_RATIO:.0f}x only with MPPI's plan at {fmt_ms(value_floor)} or more)."
+            if 1 + value_floor / mp > GOAL_RATIO
+            else "while its rollouts run no faster than MPPI's own: within reach."
+        )
+        + f" Figure left: {rt / mp / GOAL_RATIO:.2f}x.",
         f"- RAY-TOLD plan ≤ {GOAL_PLAN_S * 1e3:.0f} ms: {verdict(rt <= GOAL_PLAN_S)} "
         f"({fmt_ms(rt)}). At the large-matmul ceiling its bound is {fmt_ms(rt_b)}. But the "
         "model's matmuls are small. At the rates their own shapes reach (above), the "
