@@ -3,12 +3,15 @@ outcomes differ most, each method's path over the obstacles' tracks, and a side-
 
     python experiments/figure3.py --methods mppi raytold:0.1 raytold:0.2
 
-Scenarios are ranked by how many methods disagree with MPPI's outcome there, RAY-TOLD successes
-over MPPI failures first, then MPPI successes over RAY-TOLD failures. The twelve best candidates
-are re-simulated in one small batch and the four that still disagree most are drawn: XLA rounds
-a batch of 12 differently from the suite's batch of 100 (by ~1e-6), and the ego's path through a
-crowd is chaotic enough that such a difference can flip an outcome, so the re-run is ranked again
-rather than trusted to match the table episode for episode.
+The whole suite is re-simulated, traces recorded, in the batch the table was made in: XLA
+rounds a smaller batch differently (by ~1e-6 in a plan), and the ego's path through a crowd is
+chaotic enough that such a difference flips outcomes (a batch of the 12 most telling scenarios
+kept the table's disagreement in only 2 of them). In the table's batch the re-run is the
+table's: the 300 `simulator` episodes of the three default rows came back with the table's
+outcomes (MPPI's 100 with the same lengths too, 98 identical in every field). Scenarios are
+ranked on the re-run by how many methods disagree with MPPI's outcome there, RAY-TOLD successes
+over MPPI failures first, then MPPI successes over RAY-TOLD failures. The three default methods
+took 26 minutes on 2 cores beside another job.
 """
 
 from __future__ import annotations
@@ -71,13 +74,16 @@ def main() -> None:
     names = [m.name for m in methods if m.name in results]
     seeds = np.asarray(results["mppi"]["episodes"]["seed"])
     table = {name: results[name]["episodes"]["outcome"] for name in names}
-    candidates = [int(seeds[i]) for i in rank_disagreement(seeds, table, 12)]
-    runs = record(methods, candidates, params)
+    runs = record(methods, [int(s) for s in seeds], params)
     rerun = {name: run["outcome"] for name, run in runs.items()}
-    chosen = rank_disagreement(candidates, rerun, 4)
-    seeds = [candidates[i] for i in chosen]
+    for name in names:
+        same = int(np.sum(np.asarray(rerun[name]) == np.asarray(table[name])))
+        print(f"{name}: {same} of {len(seeds)} outcomes as in the table")
+    chosen = rank_disagreement(seeds, rerun, 4)
     runs = {name: subset(run, chosen) for name, run in runs.items()}
-    print(f"scenarios: {seeds}")
+    seeds = [int(seeds[i]) for i in chosen]
+    for i, seed in enumerate(seeds):
+        print(f"scenario {seed}: " + ", ".join(f"{n} {runs[n]['outcome'][i]}" for n in runs))
     labels = {m.name: m.label for m in methods}
     plot_trajectories(runs, labels, seeds, params, Path(args.out), args.perception)
     print(f"wrote {args.out}")
