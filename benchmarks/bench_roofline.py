@@ -590,6 +590,8 @@ def compile_cache_runs() -> dict:
         out = subprocess.run(args, check=True, capture_output=True, text=True, cwd=ROOT).stdout
         return json.loads(out.strip().splitlines()[-1])
 
+    # Under runs/, where the planner's own cache lives (a fresh clone has no runs/ yet).
+    (ROOT / "runs").mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=ROOT / "runs") as cache:
         runs = {
             "no cache": [child("none"), child("none")],
