@@ -1024,13 +1024,14 @@ def render(
         f"RAY-TOLD runs every step of MPPI's plan, and after each rollout a value pass that "
         f"waits on it: the {iterations} passes' floor alone ({fmt_ms(value_floor)}) is "
         f"{value_floor / mp:.2f}x MPPI's whole plan as measured, so RAY-TOLD takes at least "
-        f"{1 + value_floor / mp:.2f}x MPPI's time "
+        f"{1 + value_floor / mp:.2f}x MPPI's time while its rollouts run no faster than "
+        "MPPI's own: "
         + (
-            "while its rollouts run no faster than MPPI's own: out of reach, the matmul rate "
-            "of the model's shapes binds, unless MPPI is made slower (the ratio falls to "
-            f"{GOAL_RATIO:.0f}x only with MPPI's plan at {fmt_ms(value_floor)} or more)."
+            "out of reach, the matmul rate of the model's shapes binds, unless MPPI is made "
+            f"slower (the ratio falls to {GOAL_RATIO:.0f}x only with MPPI's plan at "
+            f"{fmt_ms(value_floor)} or more)."
             if 1 + value_floor / mp > GOAL_RATIO
-            else "while its rollouts run no faster than MPPI's own: within reach."
+            else "within reach."
         )
         + f" Figure left: {rt / mp / GOAL_RATIO:.2f}x.",
         f"- RAY-TOLD plan ≤ {GOAL_PLAN_S * 1e3:.0f} ms: {verdict(rt <= GOAL_PLAN_S)} "

@@ -72,16 +72,16 @@ def main() -> None:
     ]
     results = load_results(args.results or f"results/{args.perception}/paper")
     names = [m.name for m in methods if m.name in results]
-    seeds = np.asarray(results["mppi"]["episodes"]["seed"])
+    seeds = [int(s) for s in results["mppi"]["episodes"]["seed"]]
     table = {name: results[name]["episodes"]["outcome"] for name in names}
-    runs = record(methods, [int(s) for s in seeds], params)
+    runs = record(methods, seeds, params)
     rerun = {name: run["outcome"] for name, run in runs.items()}
     for name in names:
         same = int(np.sum(np.asarray(rerun[name]) == np.asarray(table[name])))
         print(f"{name}: {same} of {len(seeds)} outcomes as in the table")
     chosen = rank_disagreement(seeds, rerun, 4)
     runs = {name: subset(run, chosen) for name, run in runs.items()}
-    seeds = [int(seeds[i]) for i in chosen]
+    seeds = [seeds[i] for i in chosen]
     for i, seed in enumerate(seeds):
         print(f"scenario {seed}: " + ", ".join(f"{n} {runs[n]['outcome'][i]}" for n in runs))
     labels = {m.name: m.label for m in methods}
