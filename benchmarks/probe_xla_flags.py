@@ -14,6 +14,20 @@ table; writes nothing into BENCHMARKS.md.
     python benchmarks/probe_xla_flags.py --pairs 5 --flags=--xla_cpu_prefer_vector_width=512
 
 instead runs 5 alternating pairs of processes without and with one setting.
+
+    python benchmarks/probe_xla_flags.py --in-process [--flags=...]
+
+compares settings inside one process, which resolves a few percent where pairs of processes
+resolve ~30%: a child compiles the programs below under the pin plus one setting (and two
+control children under the pin alone) and serialises the executables; this process loads them
+all, checks each setting's outputs against the first control's bit for bit and times every
+executable round-robin (medians of ``--repeats`` blocks of ~30 ms, the order reversed every
+other round). The second control's row is the noise floor: the same program, timed against
+itself. The programs:
+MPPI's and RAY-TOLD's plan in the `simulator` regime (the shipped model, its alpha), each also
+vmapped over 8 start states, and 20 steps of the 256-env step in a ``lax.scan``. A serialised
+executable carries what the compiler decided, so this mode measures compile-time settings only;
+a setting read at run time (thread pools, host devices) needs ``--pairs``.
 """
 
 from __future__ import annotations
@@ -24,6 +38,7 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 SETTINGS = [
@@ -34,6 +49,20 @@ SETTINGS = [
     "--xla_cpu_use_onednn=true",
     "--xla_cpu_experimental_xnn_graph_fusion_mode=XNN_GRAPH_FUSION_MODE_GREEDY",
 ]
+# XLA:CPU's backend options (``--xla_backend_extra_options=key=value``), for --in-process.
+EXTRA_OPTIONS = "--xla_backend_extra_options="
+IN_PROCESS_SETTINGS = [
+    # while loops moving under 1 MiB compiled as one function (the RNG's rolled threefry loops)
+    EXTRA_OPTIONS + "xla_cpu_small_while_loop_byte_threshold=1048576",
+    EXTRA_OPTIONS + "xla_cpu_disable_loop_unrolling=true",
+    EXTRA_OPTIONS + "xla_cpu_disable_slp_vectorizer=true",
+    EXTRA_OPTIONS + "xla_cpu_flatten_after_fusion=true",
+    "--xla_cpu_enable_concurrency_optimized_scheduler=true",
+    "--xla_cpu_use_xnnpack=true",
+    "--xla_cpu_experimental_xnn_graph_fusion_mode=XNN_GRAPH_FUSION_MODE_GREEDY",
+]
+BLOCK_S = 0.03  # seconds of calls per timed block in --in-process
+CONTROL_AGAIN = "the pin alone again (noise floor)"
 
 
 def child(repeats: int) -> None:
@@ -67,6 +96,125 @@ def child(repeats: int) -> None:
 
 PLANNERS = ("mppi", "raytold")
 CHILD_TIMEOUT_S = 600
+
+
+def programs() -> dict[str, tuple]:
+    """name -> (un-jitted function, its arguments): what --in-process compiles per setting."""
+    import jax
+    from bench_env import SCAN_STEPS, batched_arenas, full_step_fns
+
+    from raytold_jax.env import EnvParams, reset
+    from raytold_jax.evaluate.cli import DEFAULT_CKPT, SHIPPED_ALPHA
+    from raytold_jax.planner import init_plan_state, make_plan, paper_config
+    from raytold_jax.told import load_params
+
+    env = EnvParams()
+    model, model_cfg = load_params(DEFAULT_CKPT)
+    obs, env_state = reset(jax.random.PRNGKey(0), env)
+    starts = jax.vmap(reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(1), 8), env)
+    key = jax.random.PRNGKey(2)
+    out = {}
+    for name, cfg in (
+        ("MPPI plan", paper_config()),
+        ("RAY-TOLD plan", paper_config(SHIPPED_ALPHA["simulator"])),
+    ):
+        plan = make_plan(cfg, env, model_cfg)
+        out[name] = (plan, (model, init_plan_state(obs, cfg, env_state), key))
+        states = jax.vmap(lambda o, s, c=cfg: init_plan_state(o, c, s))(*starts)
+        out[f"{name}, 8 start states"] = (
+            jax.vmap(plan, in_axes=(None, 0, None)),
+            (model, states, key),
+        )
+    arenas, actions = batched_arenas(env, 256)
+    out[f"{SCAN_STEPS} env steps, 256 envs"] = (full_step_fns(env, actions)[1], (key, arenas))
+    return out
+
+
+def compile_child(path: str) -> None:
+    """Compile ``programs()`` under this process's XLA_FLAGS; pickle the executables to path."""
+    import pickle
+
+    import jax
+    from jax.experimental import serialize_executable
+
+    blobs = {
+        name: serialize_executable.serialize(jax.jit(fn).lower(*args).compile())
+        for name, (fn, args) in programs().items()
+    }
+    Path(path).write_bytes(pickle.dumps(blobs))
+
+
+def in_process(settings: list[str], repeats: int) -> None:
+    """Each setting's executables against the control's, in this process; a markdown table."""
+    import pickle
+    import tempfile
+
+    import jax
+    import numpy as np
+    from common import same_results
+    from jax.experimental import serialize_executable
+
+    from raytold_jax.reproducibility import pin_xla_cpu
+
+    pinned = pin_xla_cpu()
+    # label -> the flags added to the pin; a second control child shows the noise floor (the
+    # same program, compiled and loaded the same way, compared with the first).
+    runs = {"": "", CONTROL_AGAIN: "", **{f"`{s}`": s for s in settings}}
+    loaded: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (label, setting) in enumerate(runs.items()):
+            path = f"{tmp}/{i}.pkl"
+            env = {**os.environ, "XLA_FLAGS": f"{pinned} {setting}".strip()}
+            cmd = [sys.executable, __file__, "--compile-child", path]
+            done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            if done.returncode != 0:
+                print(f"{label}: failed\n{done.stderr[-2000:]}", file=sys.stderr, flush=True)
+                continue
+            blobs = pickle.loads(Path(path).read_bytes())
+            loaded[label] = {
+                name: serialize_executable.deserialize_and_load(*blob)
+                for name, blob in blobs.items()
+            }
+            print(f"{label or '(control)'}: compiled", file=sys.stderr, flush=True)
+    args = {name: a for name, (_, a) in programs().items()}
+    control = loaded.pop("")
+    same = {
+        (s, n): same_results(control[n](*args[n]), exe(*args[n]))
+        for s, exes in loaded.items()
+        for n, exe in exes.items()
+    }
+    contenders = {("", n): exe for n, exe in control.items()}
+    contenders.update({(s, n): exe for s, exes in loaded.items() for n, exe in exes.items()})
+    number = {}
+    for key, exe in contenders.items():
+        start = time.perf_counter()
+        jax.block_until_ready(exe(*args[key[1]]))
+        number[key] = max(1, round(BLOCK_S / (time.perf_counter() - start)))
+    seconds: dict[tuple, list[float]] = {key: [] for key in contenders}
+    order = list(contenders)
+    for r in range(repeats):
+        for key in order if r % 2 == 0 else order[::-1]:
+            exe, a = contenders[key], args[key[1]]
+            start = time.perf_counter()
+            for _ in range(number[key]):
+                result = exe(*a)
+            jax.block_until_ready(result)
+            seconds[key].append((time.perf_counter() - start) / number[key])
+    names = list(control)
+    print(
+        f"Pin: `{pinned}`; medians of {repeats} blocks; 'x': the control's time over the setting's"
+    )
+    print("| setting | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    cells = [f"{1e3 * np.median(seconds[('', n)]):.2f} ms" for n in names]
+    print("| control (the pin alone) | " + " | ".join(cells) + " |")
+    for s in loaded:
+        cells = [
+            f"{np.median(seconds[('', n)]) / np.median(seconds[(s, n)]):.3f}x, "
+            + ("same" if same[(s, n)] else "differ")
+            for n in names
+        ]
+        print(f"| {s} | " + " | ".join(cells) + " |")
 
 
 def run_child(flags: str, repeats: int) -> dict | None:
@@ -144,7 +292,11 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "--repeats", type=int, default=9, help="timed repeats of 5 calls per child (default 9)"
+        "--repeats",
+        type=int,
+        default=None,
+        help="timed repeats of 5 calls per child (default 9); with --in-process, rounds of "
+        "~30 ms blocks (default 21)",
     )
     parser.add_argument(
         "--pairs",
@@ -156,16 +308,26 @@ def main() -> None:
     parser.add_argument(
         "--flags", default="", help="the XLA_FLAGS --pairs compares (use --flags=...)"
     )
+    parser.add_argument(
+        "--in-process",
+        action="store_true",
+        help="compare compile-time settings in one process (--flags, or a built-in list)",
+    )
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--compile-child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        child(args.repeats)
+        child(args.repeats or 9)
+    elif args.compile_child:
+        compile_child(args.compile_child)
+    elif args.in_process:
+        in_process([args.flags] if args.flags else IN_PROCESS_SETTINGS, args.repeats or 21)
     elif args.pairs:
         if not args.flags:
             parser.error("--pairs needs --flags=<XLA_FLAGS to compare>")
-        pairs(args.flags, args.pairs, args.repeats)
+        pairs(args.flags, args.pairs, args.repeats or 9)
     else:
-        sweep(args.repeats)
+        sweep(args.repeats or 9)
 
 
 if __name__ == "__main__":
