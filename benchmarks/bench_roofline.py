@@ -917,6 +917,8 @@ def render(
     rt, mp = t("RAY-TOLD plan"), t("MPPI plan")
     value_c, value_t = c("fused value pass"), t("fused value pass")
     value_frac = value_c["flops"] / value_t / mm_peak
+    # The ceiling is its fastest repeat; the pass's own fastest is the like-for-like figure.
+    value_frac_best = value_c["flops"] / timed[name_of("fused value pass")].best / mm_peak
 
     def split_time(fragment: str) -> float:
         """The piece's time with its batch split over the host devices (inf: not timed)."""
@@ -1055,7 +1057,9 @@ def render(
         ),
         f"- The network passes ≥ {GOAL_MATMUL_FRACTION:.0%} of the matmul ceiling: "
         f"{verdict(value_frac >= GOAL_MATMUL_FRACTION)} "
-        f"({value_frac:.1%} for the fused pass over K = 256 on one device, as `plan` runs it"
+        f"({value_frac:.1%} for the fused pass over K = 256 on one device, as `plan` runs it, "
+        f"from its median; {value_frac_best:.1%} from its fastest of the {repeats} repeats, the "
+        "statistic the ceiling is taken as"
         + split_text("fused value pass", f"{value_frac_split:.1%}")
         + ", which a plan does not gain from: docs/roofline.md). At its own matmul shapes the pass "
         f"can reach at most {value_c['flops'] / shapes['bound'] / mm_peak:.0%} of the ceiling "
