@@ -21,9 +21,8 @@ compares settings inside one process, which resolves a few percent where pairs o
 resolve ~30%: a child compiles the programs below under the pin plus one setting (and two
 control children under the pin alone) and serialises the executables; this process loads them
 all, checks each setting's outputs against the first control's bit for bit and times every
-executable round-robin (medians of ``--repeats`` blocks of ~30 ms, the order reversed every
-other round). The second control's row is the noise floor: the same program, timed against
-itself. The programs:
+executable round-robin (``common.interleaved``: medians of ``--repeats`` blocks of ~30 ms). The
+second control's row is the noise floor: the same program, timed against itself. The programs:
 MPPI's and RAY-TOLD's plan in the `simulator` regime (the shipped model, its alpha), each also
 vmapped over 8 start states, and 20 steps of the 256-env step in a ``lax.scan``. A serialised
 executable carries what the compiler decided, so this mode measures compile-time settings only;
@@ -153,7 +152,7 @@ def in_process(settings: list[str], repeats: int) -> None:
 
     import jax
     import numpy as np
-    from common import same_results
+    from common import interleaved, same_results
     from jax.experimental import serialize_executable
 
     from raytold_jax.reproducibility import pin_xla_cpu
@@ -178,6 +177,8 @@ def in_process(settings: list[str], repeats: int) -> None:
                 for name, blob in blobs.items()
             }
             print(f"{label or '(control)'}: compiled", file=sys.stderr, flush=True)
+    if "" not in loaded:
+        raise SystemExit("the control child (the pin alone) failed: nothing to compare with")
     args = {name: a for name, (_, a) in programs().items()}
     control = loaded.pop("")
     same = {
@@ -187,21 +188,17 @@ def in_process(settings: list[str], repeats: int) -> None:
     }
     contenders = {("", n): exe for n, exe in control.items()}
     contenders.update({(s, n): exe for s, exes in loaded.items() for n, exe in exes.items()})
+    timers = {
+        key: lambda exe=exe, a=args[key[1]]: jax.block_until_ready(exe(*a))
+        for key, exe in contenders.items()
+    }
     number = {}
-    for key, exe in contenders.items():
+    for key, timer in timers.items():
         start = time.perf_counter()
-        jax.block_until_ready(exe(*args[key[1]]))
+        timer()
         number[key] = max(1, round(BLOCK_S / (time.perf_counter() - start)))
-    seconds: dict[tuple, list[float]] = {key: [] for key in contenders}
-    order = list(contenders)
-    for r in range(repeats):
-        for key in order if r % 2 == 0 else order[::-1]:
-            exe, a = contenders[key], args[key[1]]
-            start = time.perf_counter()
-            for _ in range(number[key]):
-                result = exe(*a)
-            jax.block_until_ready(result)
-            seconds[key].append((time.perf_counter() - start) / number[key])
+    timed = interleaved(timers, repeats, number)
+    seconds = {key: t.seconds for key, t in timed.items()}
     names = list(control)
     print(
         f"Pin: `{pinned}`; medians of {repeats} blocks; 'x': the control's time over the setting's"
