@@ -67,6 +67,7 @@ from common import (  # noqa: E402
     HOST_DEVICES_FLAG,
     ROOT,
     called_computations,
+    calls_per_block,
     compile_seconds,
     entry_instructions,
     entry_kernels,
@@ -95,7 +96,6 @@ STREAM_N = 1 << 20  # the bandwidth ceiling: 4 MiB in, 4 MiB out, as a (256, 60,
 STEP_KERNELS_SHOWN = 10
 VALUE_KERNELS_SHOWN = 6
 MEMORY_TERM_MAX_MATMUL_SHARE = 0.5  # pieces with more of their FLOPs in matmuls: no memory term
-BLOCK_S = 0.03  # target wall time of one timed block (calls per block are set from a warm call)
 GOAL_RATIO = 2.0  # RAY-TOLD plan / MPPI plan
 GOAL_PLAN_S = 10e-3
 GOAL_MATMUL_FRACTION = 0.5
@@ -537,13 +537,6 @@ def ceilings() -> dict:
     y = jax.random.uniform(jax.random.PRNGKey(3), (STREAM_N,), jnp.float32)
     out[f"ceiling: streaming multiply-add, {STREAM_N} fp32"] = (lambda v: v * 1.5 + 0.5, (y,))
     return out
-
-
-def calls_per_block(fn: Callable[[], object]) -> int:
-    fn()
-    start = time.perf_counter()
-    fn()
-    return max(1, round(BLOCK_S / max(time.perf_counter() - start, 1e-6)))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -161,6 +161,15 @@ def interleaved(
     return out
 
 
+def calls_per_block(fn: Callable[[], object], block_s: float = 0.03) -> int:
+    """How many back-to-back calls of ``fn`` (blocking) fill about ``block_s`` seconds, from a
+    warm call: ``interleaved``'s ``number`` for timers of very different lengths."""
+    fn()
+    start = time.perf_counter()
+    fn()
+    return max(1, round(block_s / max(time.perf_counter() - start, 1e-6)))
+
+
 def time_fn(fn: Callable[[], object], repeats: int, number: int = 1) -> Timing:
     """``interleaved`` for a single function."""
     return interleaved({"fn": fn}, repeats, number)["fn"]

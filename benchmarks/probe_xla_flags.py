@@ -37,7 +37,6 @@ import os
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 SETTINGS = [
@@ -62,7 +61,6 @@ IN_PROCESS_SETTINGS = [
     "--xla_cpu_use_xnnpack=true",
     "--xla_cpu_experimental_xnn_graph_fusion_mode=XNN_GRAPH_FUSION_MODE_GREEDY",
 ]
-BLOCK_S = 0.03  # seconds of calls per timed block in --in-process
 CONTROL_AGAIN = "the pin alone again (noise floor)"
 
 
@@ -151,8 +149,7 @@ def in_process(settings: list[str], repeats: int) -> None:
     import tempfile
 
     import jax
-    import numpy as np
-    from common import interleaved, same_results
+    from common import calls_per_block, interleaved, same_results
     from jax.experimental import serialize_executable
 
     from raytold_jax.reproducibility import pin_xla_cpu
@@ -192,24 +189,18 @@ def in_process(settings: list[str], repeats: int) -> None:
         key: lambda exe=exe, a=args[key[1]]: jax.block_until_ready(exe(*a))
         for key, exe in contenders.items()
     }
-    number = {}
-    for key, timer in timers.items():
-        start = time.perf_counter()
-        timer()
-        number[key] = max(1, round(BLOCK_S / (time.perf_counter() - start)))
-    timed = interleaved(timers, repeats, number)
-    seconds = {key: t.seconds for key, t in timed.items()}
+    timed = interleaved(timers, repeats, {key: calls_per_block(f) for key, f in timers.items()})
     names = list(control)
     print(
         f"Pin: `{pinned}`; medians of {repeats} blocks; 'x': the control's time over the setting's"
     )
     print("| setting | " + " | ".join(names) + " |")
     print("|---|" + "---|" * len(names))
-    cells = [f"{1e3 * np.median(seconds[('', n)]):.2f} ms" for n in names]
+    cells = [f"{1e3 * timed[('', n)].median:.2f} ms" for n in names]
     print("| control (the pin alone) | " + " | ".join(cells) + " |")
     for s in loaded:
         cells = [
-            f"{np.median(seconds[('', n)]) / np.median(seconds[(s, n)]):.3f}x, "
+            f"{timed[('', n)].median / timed[(s, n)].median:.3f}x, "
             + ("same" if same[(s, n)] else "differ")
             for n in names
         ]
