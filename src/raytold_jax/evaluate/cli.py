@@ -109,7 +109,8 @@ def build_method(
     path = ckpt or DEFAULT_CKPTS[perception]
     if not Path(path).exists():
         raise FileNotFoundError(
-            f"no model checkpoint at {path!r}: train one with `make train` or pass CKPT=<run dir>"
+            f"no model checkpoint at {path!r}: train one (`make train` writes runs/cpu) and pass "
+            "its run dir with --ckpt (CKPT=<run dir> under make)"
         )
     params, model_cfg = load_params(path)
     if method == "raytold":
@@ -328,7 +329,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--seeds",
         default=None,
-        help="START:STOP instead of the suite's seeds; writes to RESULTS/seeds_START-STOP/",
+        help=(
+            "START:STOP instead of the suite's seeds; writes to "
+            "RESULTS/<perception>/seeds_START-STOP/"
+        ),
     )
     parser.add_argument(
         "--perception",

@@ -63,8 +63,8 @@ class PlannerConfig:
         so the policy's own plan is always scored exactly (the policy counterpart of the mean
         anchor). No effect when alpha K < 1.
       value_heads: how the terminal value Phi reduces the Q ensemble: "mean" of all heads
-        (TD-MPC2's planning value) or their "min" (pessimistic where the heads disagree, as on
-        terminal views unlike any training scan).
+        (deterministic; TD-MPC2 plans with the mean of 2 random heads) or their "min"
+        (pessimistic where the heads disagree, as on terminal views unlike any training scan).
       value_scale: factor on Phi in the rollout score, gamma^H * value_scale * Phi. 1 is SPEC §2.
         The learned value is compressed against the returns the planner collects
         (docs/raytold_attempts.md, "Is the value on the right scale?"); a factor fitted on

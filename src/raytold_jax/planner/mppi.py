@@ -35,8 +35,8 @@ class PlanState:
     mean (H, 2): the last optimised action sequence [accel, steer]; shifted by one step at the
     start of the next call (the warm start).
     obstacles: in the ``simulator`` perception regime, the simulator's obstacle snapshot taken
-    with ``obs`` (``obstacle_snapshot``: centres (S, 2), velocities (S, 2), active (S,)); None in
-    the ``lidar`` regime, whose obstacles are inferred from ``obs``.
+    with ``obs`` (``obstacle_snapshot``: centres (S, 2), velocities (S, 2), valid (S,), the
+    active mask); None in the ``lidar`` regime, whose obstacles are inferred from ``obs``.
     """
 
     obs: jax.Array
@@ -83,8 +83,9 @@ def _check_plan_state(state: PlanState, cfg: PlannerConfig, env_params: EnvParam
     if mean_shape != (cfg.horizon, 2):
         raise ValueError(
             f"plan: the state's warm-start mean has shape {mean_shape}, but this planner's "
-            f"horizon is {cfg.horizon}: build the state with init_plan_state(obs, cfg) for the "
-            "same PlannerConfig"
+            f"horizon is {cfg.horizon}: build the state with init_plan_state(obs, cfg"
+            f"{', env_state' if cfg.perception == 'simulator' else ''}) for the same "
+            "PlannerConfig"
         )
 
 

@@ -99,7 +99,7 @@ def check_config(stored: dict, cfg: TrainConfig) -> None:
     if differences:
         raise ConfigMismatchError(
             "the checkpoint was written under another configuration; use another RUN_DIR or the "
-            "same preset. Differences: " + "; ".join(differences)
+            "same preset and options. Differences: " + "; ".join(differences)
         )
 
 
