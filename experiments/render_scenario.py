@@ -17,22 +17,18 @@ import jax
 import jax.numpy as jnp
 
 from raytold_jax.env import OUTCOMES, EnvParams, EnvState, reset, step
+from raytold_jax.evaluate.runner import env_step_key, scenario_keys
 from raytold_jax.reproducibility import pin_xla_cpu
 from raytold_jax.viz import render_scene_png
-
-_RESET, _ENV = 0, 1  # the key streams of raytold_jax.evaluate.runner
 
 
 def scenario_state(seed: int, steps: int, params: EnvParams) -> tuple[jax.Array, EnvState]:
     """``(obs (186,), state)`` of scenario ``seed`` after ``steps`` zero-action steps."""
-    base = jax.random.PRNGKey(seed)
-    obs, state = reset(jax.random.fold_in(base, _RESET), params)
-    env_key = jax.random.fold_in(base, _ENV)
+    keys = scenario_keys(seed)
+    obs, state = reset(keys["reset"], params)
     step_fn = jax.jit(step)
     for t in range(steps):
-        obs, state, _, done, info = step_fn(
-            jax.random.fold_in(env_key, t), state, jnp.zeros(2), params
-        )
+        obs, state, _, done, info = step_fn(env_step_key(keys, t), state, jnp.zeros(2), params)
         if bool(done):  # an obstacle walked into the parked ego: draw that moment
             outcome = [name for name in OUTCOMES if bool(info[name])]
             print(f"episode ended at step {t + 1}: {outcome[0]}")

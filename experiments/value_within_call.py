@@ -21,6 +21,7 @@ import numpy as np
 from value_check import average_ranks, raytold_trace, raytold_trace_arguments, write_summary
 
 from raytold_jax.env import EnvParams, action_bounds, split_observation
+from raytold_jax.planner.hypotheses import Hypotheses
 from raytold_jax.planner.mppi import (
     physics_scores,
     proposal_setup,
@@ -54,9 +55,11 @@ def main() -> None:
     cfg, model, model_cfg = method.config, method.params, method.model_cfg
     bounds = action_bounds(env_params)
 
-    def one_call(obs: jax.Array, warm_mean: jax.Array, key: jax.Array) -> tuple[jax.Array, ...]:
+    def one_call(
+        obs: jax.Array, snapshot: Hypotheses | None, warm_mean: jax.Array, key: jax.Array
+    ) -> tuple[jax.Array, ...]:
         ego, goal, hypotheses, u_pi, anchors = proposal_setup(
-            model, obs, cfg, env_params, model_cfg
+            model, obs, snapshot, cfg, env_params, model_cfg
         )
         actions = sample_actions(shift_mean(warm_mean), u_pi, anchors, key, cfg, bounds)
         _, parts = physics_scores(model, ego, goal, hypotheses, actions, cfg, env_params, model_cfg)
@@ -69,8 +72,10 @@ def main() -> None:
     t_idx, n_idx = np.nonzero(trace["live"][::STRIDE])
     t_idx = t_idx * STRIDE
     obs, warm = jnp.asarray(trace["obs"][t_idx, n_idx]), jnp.asarray(trace["mean"][t_idx, n_idx])
+    # The simulator regime's snapshot seen with each observation (None in the lidar regime).
+    snapshots = jax.tree.map(lambda x: jnp.asarray(x[t_idx, n_idx]), trace["obstacles"])
     keys = jax.random.split(jax.random.PRNGKey(0), len(t_idx))
-    phi, empty, d_goal, alive = (np.asarray(x) for x in batched(obs, warm, keys))
+    phi, empty, d_goal, alive = (np.asarray(x) for x in batched(obs, snapshots, warm, keys))
 
     coef_goal, coef_empty, rho_goal, rho_empty, live_kept = [], [], [], [], []
     too_few_live = no_spread = 0

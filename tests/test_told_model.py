@@ -113,7 +113,6 @@ def test_public_api_shapes_units_and_simnorm(env_obs):
             "z2": latent_step(params, z, a, TINY),
             "r": predict_reward(params, z, a, TINY),
             "q": q_value(params, z, a, TINY),
-            "q2": q_value(params, z, a, TINY, key=jax.random.key(4)),
         }
 
     out = api(params, env_obs)
@@ -124,7 +123,7 @@ def test_public_api_shapes_units_and_simnorm(env_obs):
     assert a.shape == (8, 2) and bool(jnp.all(jnp.abs(a) <= BOUND + 1e-6))
     assert samples.shape == (8, 2) and bool(jnp.all(jnp.abs(samples) <= BOUND + 1e-6))
     np.testing.assert_allclose(z2.reshape(8, -1, TINY.simnorm_dim).sum(-1), 1.0, atol=1e-5)
-    assert out["r"].shape == out["q"].shape == out["q2"].shape == (8,)
+    assert out["r"].shape == out["q"].shape == (8,)
 
 
 @pytest.fixture(scope="module")

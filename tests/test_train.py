@@ -46,6 +46,15 @@ def test_presets_validate_and_name_bad_fields():
     assert gpu.n_envs > paper.n_envs and gpu.batch_size > paper.batch_size
     with pytest.raises(ValueError, match="unknown preset"):
         preset("tpu")
+    # Nested configs of the wrong kind are refused by name, not left to fail later.
+    with pytest.raises(
+        TypeError, match="TrainConfig.planner must be of type PlannerConfig or None"
+    ):
+        preset("smoke", behaviour="planner", planner="raytold")
+    with pytest.raises(TypeError, match="TrainConfig.told must be of type TOLDConfig, got dict"):
+        preset("smoke", told={"lr": 1e-3})
+    with pytest.raises(TypeError, match="TrainConfig.env must be of type EnvParams, got NoneType"):
+        preset("smoke", env=None)
 
 
 def test_checkpoint_save_restore_is_bit_identical(tmp_path, helpers):

@@ -23,7 +23,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 from raytold_jax.distributed import check_divisible, replicate, shard_batch
-from raytold_jax.env import OUTCOMES, EnvParams, reset, step
+from raytold_jax.env import OUTCOMES, EnvParams, EnvState, reset, step
 from raytold_jax.planner import PlannerConfig, PlanState, init_plan_state, observe
 from raytold_jax.progress import progress_bar
 
@@ -65,6 +65,25 @@ def start_scenarios(
     return keys, env_state, init_plan_state(obs, cfg, snapshot_from)
 
 
+def closed_loop_step(
+    plan: Callable,
+    model_params: Any,
+    env_state: EnvState,
+    plan_state: PlanState,
+    seed_keys: dict[str, jax.Array],
+    t: jax.Array,
+    env_params: EnvParams,
+) -> tuple[EnvState, PlanState, jax.Array, jax.Array, dict[str, jax.Array]]:
+    """Step t of one scenario: ``plan`` acts with the planner key of step t, the env steps with
+    its env key, and the planner observes the result. Returns the new env and planner states,
+    the reward, whether the episode ended, and the env's step info."""
+    action, new_plan = plan(model_params, plan_state, plan_step_key(seed_keys, t))
+    obs, new_env, reward, finished, info = step(
+        env_step_key(seed_keys, t), env_state, action, env_params
+    )
+    return new_env, observe(new_plan, obs, new_env), reward, finished, info
+
+
 # Kept per (plan, env_params, chunk, record) so that runs with the same planner reuse its
 # compiled chunks (one per batch size) instead of compiling them again.
 @functools.lru_cache(maxsize=32)
@@ -73,9 +92,9 @@ def make_episode_chunk(plan: Callable, env_params: EnvParams, chunk: int, record
 
     def one_env_step(model_params, carry, keys, t):
         env_state, plan_state, done, outcome, stats = carry
-        action, new_plan = plan(model_params, plan_state, plan_step_key(keys, t))
-        obs, new_env, _, finished, info = step(env_step_key(keys, t), env_state, action, env_params)
-        new_plan = observe(new_plan, obs, new_env)
+        new_env, new_plan, _, finished, info = closed_loop_step(
+            plan, model_params, env_state, plan_state, keys, t, env_params
+        )
         live = ~done
         keep = lambda new, old: jax.tree.map(  # noqa: E731
             lambda n, o: jnp.where(live, n, o), new, old
@@ -372,16 +391,14 @@ def closed_loop_trace(
     env_params = env_params or EnvParams()
     steps = env_params.max_steps if steps is None else steps
     keys, env_state, plan_state = start_scenarios(seeds, env_params, horizon, perception)
-    batched_plan = jax.vmap(plan, in_axes=(None, 0, 0))
-    batched_step = jax.vmap(step, in_axes=(0, 0, 0, None))
+    batched_step = jax.vmap(
+        functools.partial(closed_loop_step, plan, model_params), in_axes=(0, 0, 0, None, None)
+    )
 
     def one(carry, t):
         env_state, plan_state, done = carry
-        plan_keys = jax.vmap(lambda k: plan_step_key(k, t))(keys)
-        action, plan_state_next = batched_plan(model_params, plan_state, plan_keys)
-        step_keys = jax.vmap(lambda k: env_step_key(k, t))(keys)
-        obs, env_state, reward, finished, info = batched_step(
-            step_keys, env_state, action, env_params
+        env_state, plan_state_next, reward, finished, info = batched_step(
+            env_state, plan_state, keys, t, env_params
         )
         record = {
             "obs": plan_state.obs,
@@ -394,7 +411,7 @@ def closed_loop_trace(
             "clearance": info["clearance"],
             "live": ~done,
         }
-        return (env_state, observe(plan_state_next, obs, env_state), done | finished), record
+        return (env_state, plan_state_next, done | finished), record
 
     init = (env_state, plan_state, jnp.zeros(len(seeds), bool))
     run = jax.jit(lambda c: jax.lax.scan(one, c, jnp.arange(steps))[1])

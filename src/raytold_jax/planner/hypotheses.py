@@ -51,6 +51,13 @@ def hypotheses_from_observation(obs: jax.Array, params: EnvParams) -> Hypotheses
     )
 
 
+def regime_obstacles(obs: jax.Array, params: EnvParams, snapshot: Hypotheses | None) -> Hypotheses:
+    """The obstacles a planner that saw ``obs`` (obs_size,) plans against: the simulator's
+    ``snapshot`` taken with it (``simulator`` regime) or, when None, the scan's hypotheses
+    (``lidar`` regime)."""
+    return hypotheses_from_observation(obs, params) if snapshot is None else snapshot
+
+
 def obstacle_snapshot(env_state: EnvState) -> Hypotheses:
     """The ``simulator`` regime's obstacles: every slot's centre (S, 2), velocity (S, 2) and the
     active mask (S,) at this instant, and nothing of the crowd's future (no waypoints, preferred
@@ -115,5 +122,5 @@ def planner_view(
     obstacles of its perception regime, the simulator's ``snapshot`` taken with it or, when None,
     the scan's hypotheses."""
     goal = goal_from_observation(earlier_obs)
-    hypotheses = hypotheses_from_observation(earlier_obs, params) if snapshot is None else snapshot
+    hypotheses = regime_obstacles(earlier_obs, params, snapshot)
     return predicted_observation(ego, goal, hypotheses, t_ahead, params)

@@ -17,10 +17,10 @@ from raytold_jax.env.types import EnvParams, EnvState
 from raytold_jax.planner.config import NUM_ANCHORS, PlannerConfig
 from raytold_jax.planner.hypotheses import (
     Hypotheses,
-    hypotheses_from_observation,
     min_clearance,
     obstacle_snapshot,
     predicted_observation,
+    regime_obstacles,
 )
 
 if TYPE_CHECKING:  # the model package is imported only by the planners that use it
@@ -327,7 +327,7 @@ def proposal_setup(
     anchors (NUM_ANCHORS - 1, H, 2)."""
     ego = obs[EGO_SLICE]
     goal = goal_from_observation(obs)
-    hypotheses = hypotheses_from_observation(obs, env_params) if snapshot is None else snapshot
+    hypotheses = regime_obstacles(obs, env_params, snapshot)
     if cfg.method == "raytold":
         from raytold_jax.planner.latent import policy_sequence
 

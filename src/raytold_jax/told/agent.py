@@ -32,7 +32,7 @@ import optax
 from flax import struct
 
 from raytold_jax.told.config import TOLDConfig
-from raytold_jax.told.math import logits_to_value, soft_cross_entropy
+from raytold_jax.told.math import soft_cross_entropy
 from raytold_jax.told.networks import (
     Params,
     encode,
@@ -41,6 +41,7 @@ from raytold_jax.told.networks import (
     normalize_action,
     policy_n,
     q_logits_n,
+    q_values_n,
     reward_logits_n,
     select_heads,
 )
@@ -113,8 +114,7 @@ def td_target(
     if next_action is not None:
         taken = normalize_action(next_action, cfg)
         next_a = jnp.where(has_next_action[..., None] > 0, taken, next_a)
-    heads = select_heads(params["target_q"], k_heads, cfg)
-    values = logits_to_value(q_logits_n(heads, next_z, next_a, cfg), cfg)
+    values = q_values_n(select_heads(params["target_q"], k_heads, cfg), next_z, next_a, cfg)
     return reward + cfg.gamma * (1.0 - terminated) * jnp.min(values, axis=0)
 
 
@@ -206,7 +206,7 @@ def _policy_loss(
     p = {**params, "policy": policy_params}
     _, a, log_prob = policy_n(p, zs, k_pi, cfg)
     heads = jax.lax.stop_gradient(select_heads(p["q"], k_heads, cfg))
-    q = jnp.mean(logits_to_value(q_logits_n(heads, zs, a, cfg), cfg), axis=0)  # (H + 1, B)
+    q = jnp.mean(q_values_n(heads, zs, a, cfg), axis=0)  # (H + 1, B)
     # TD-MPC2's RunningScale: EMA of the 5-95 percentile range of Q on the first latent, so the
     # policy's step size does not depend on the reward scale (returns here reach thousands).
     spread = jnp.percentile(q[0], 95) - jnp.percentile(q[0], 5)

@@ -189,6 +189,12 @@ def q_logits_n(q_params: Params, z: jax.Array, a_n: jax.Array, cfg: TOLDConfig) 
     return jax.vmap(lambda head: _apply(cfg, "q", head, za))(q_params)
 
 
+def q_values_n(q_params: Params, z: jax.Array, a_n: jax.Array, cfg: TOLDConfig) -> jax.Array:
+    """Each stacked head's C(z, a) (n, ...) in reward units, for a_n in [-1, 1] (the heads of
+    ``q_params`` as in ``q_logits_n``)."""
+    return logits_to_value(q_logits_n(q_params, z, a_n, cfg), cfg)
+
+
 def select_heads(q_params: Params, key: jax.Array, cfg: TOLDConfig, n: int = 2) -> Params:
     """n distinct random heads of a stacked Q ensemble (TD-MPC2 uses 2 for targets and the
     policy loss); only those are evaluated, which saves the compute of the others."""
@@ -246,20 +252,17 @@ def q_value(
     z: jax.Array,
     a: jax.Array,
     cfg: TOLDConfig,
-    key: jax.Array | None = None,
     heads: str = "mean",
 ) -> jax.Array:
     """C(z, a): discounted-return estimate (...) in reward units; a (..., 2) in env units.
 
-    Without ``key``: all ``num_q`` online heads, deterministic, so a planner's terminal value
-    does not flicker between calls. With ``key``: 2 random heads, as TD-MPC2 plans. ``heads``
-    reduces the chosen heads: "mean" (TD-MPC2's planning value) or "min" (the pessimistic value
-    its TD targets use, lower where the heads disagree).
+    All ``num_q`` online heads, deterministic, so a planner's terminal value does not flicker
+    between calls (TD-MPC2 plans with 2 random heads). ``heads`` reduces them: "mean" or "min"
+    (the pessimistic value TD targets use, lower where the heads disagree).
     """
     if heads not in Q_HEAD_REDUCTIONS:
         raise ValueError(f"heads must be one of {tuple(Q_HEAD_REDUCTIONS)}, got {heads!r}")
-    q_params = params["q"] if key is None else select_heads(params["q"], key, cfg)
-    values = logits_to_value(q_logits_n(q_params, z, normalize_action(a, cfg), cfg), cfg)
+    values = q_values_n(params["q"], z, normalize_action(a, cfg), cfg)
     return Q_HEAD_REDUCTIONS[heads](values, axis=0)
 
 

@@ -62,6 +62,18 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         owner = "TrainConfig"
+        nested = {
+            "told": (TOLDConfig,),
+            "env": (EnvParams,),
+            "planner": (PlannerConfig, type(None)),
+        }
+        for name, kinds in nested.items():
+            value = getattr(self, name)
+            if not isinstance(value, kinds):
+                wanted = " or ".join("None" if k is type(None) else k.__name__ for k in kinds)
+                raise TypeError(
+                    f"TrainConfig.{name} must be of type {wanted}, got {type(value).__name__}"
+                )
         ints = (
             "n_envs",
             "batch_size",
