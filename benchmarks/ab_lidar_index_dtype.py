@@ -11,14 +11,15 @@ give the same scans, bit for bit. Figures are quoted in docs/raytold_attempts.md
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_env import scan_fns
+from common import interleaved, rollout_ends
 
 import raytold_jax.env.lidar as lidar
-from raytold_jax.env import EnvParams, reset
+from raytold_jax.env import EnvParams, goal_from_observation, reset
 from raytold_jax.evaluate.cli import DEFAULT_CKPT
 from raytold_jax.planner import PlannerConfig, init_plan_state, make_plan
 from raytold_jax.planner.hypotheses import hypotheses_from_observation
@@ -43,16 +44,9 @@ def contenders(model: dict, model_cfg: object) -> dict[str, tuple]:
     keys = jax.random.split(jax.random.PRNGKey(7), 256)
     obs, states = jax.vmap(reset, in_axes=(0, None))(keys, env)
     hypotheses = hypotheses_from_observation(obs[0], env)
-    goal = obs[0, :2] + obs[0, 4:6]
-    ends = obs[0, :4] + 0.5 * jax.random.normal(jax.random.PRNGKey(3), (cfg.num_samples, 4))
-
-    def arena_scans(s):
-        def one(ego, pos, vel, active):
-            return lidar.cast_rays(
-                ego[:2], ego[2], pos, vel, active, env.obstacle_radius, env.n_beams, env.lidar_range
-            )
-
-        return jax.vmap(one)(s.ego, s.obstacle_pos, s.obstacle_vel, s.active)
+    goal = goal_from_observation(obs[0])
+    ends = rollout_ends(obs[0], cfg.num_samples)
+    arena_scans, _ = scan_fns(env, states)
 
     workloads = {
         "RAY-TOLD plan (1 env)": (
@@ -63,7 +57,7 @@ def contenders(model: dict, model_cfg: object) -> dict[str, tuple]:
             jax.jit(lambda e: terminal_observations(e, goal, hypotheses, cfg, env)),
             (ends,),
         ),
-        "simulator scan (256 arenas)": (jax.jit(arena_scans), (states,)),
+        "simulator scan (256 arenas)": (arena_scans, (states.ego[:, :2],)),
     }
     for fn, args in workloads.values():  # compile now, while ``lidar`` holds this version
         jax.block_until_ready(fn(*args))
@@ -86,15 +80,16 @@ def main() -> None:
         for a, b in zip(*(fn(*a) for fn, a in scans.values()), strict=True)
     )
     print(f"scans bit-identical: {same}")
-    times: dict[tuple[str, str], list[float]] = {}
-    for _ in range(args.repeats):
-        for version, workloads in versions.items():
-            for name, (fn, fn_args) in workloads.items():
-                start = time.perf_counter()
-                for _ in range(10):
-                    out = fn(*fn_args)
-                jax.block_until_ready(out)
-                times.setdefault((version, name), []).append((time.perf_counter() - start) / 10)
+    timed = interleaved(
+        {
+            (version, name): (lambda fn=fn, a=fn_args: jax.block_until_ready(fn(*a)))
+            for version, workloads in versions.items()
+            for name, (fn, fn_args) in workloads.items()
+        },
+        args.repeats,
+        number=10,
+    )
+    times = {key: timing.seconds for key, timing in timed.items()}
     print("| workload | int32 | float32 | float32 / int32 (median of per-repeat ratios) |")
     print("|---|---|---|---|")
     for name in versions["int32"]:

@@ -35,6 +35,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import (  # noqa: E402
+    GOAL_PEER_RATIO,
+    GOAL_STEP_RATE,
     HOST_DEVICES_FLAG,
     Timing,
     compile_seconds,
@@ -63,8 +65,6 @@ COMMAND = "make bench-env"
 N_ENVS = 256
 SCAN_STEPS = 20  # env steps per call in the lax.scan variants
 SINGLE_SCAN_STEPS = 200  # for the one-scene crowd step, whose step is ~1000x smaller
-GOAL_STEP_RATE = 100_000  # env-steps/s of the full 256-env step (issue goal)
-GOAL_PEER_RATIO = 100.0  # x pysocialforce per env step, per core (issue goal)
 # Our crowd-step contenders, in table order (the split one only with several host devices).
 OURS = ("jax_single_call", "jax_single_scan", "jax_batch_scan", "jax_batch_scan_split")
 

@@ -35,6 +35,7 @@ from common import (  # noqa: E402
     interleaved,
     markdown_table,
     quick_mode,
+    rollout_ends,
     section_preamble,
     write_section,
 )
@@ -50,8 +51,7 @@ def cost_breakdown(
     cfg = PlannerConfig(method="raytold", alpha=0.1)
     hypotheses = hypotheses_from_observation(obs, params_env)
     goal = goal_from_observation(obs)
-    spread = 0.5 * jax.random.normal(jax.random.PRNGKey(3), (cfg.num_samples, 4))
-    final_egos = obs[:4] + spread
+    final_egos = rollout_ends(obs, cfg.num_samples)
     cast = jax.jit(lambda e: terminal_observations(e, goal, hypotheses, cfg, params_env))
     terminal_obs = cast(final_egos)
     value = jax.jit(lambda o: terminal_value(model, o, model_cfg))

@@ -64,6 +64,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from common import (  # noqa: E402
     BENCHMARKS_MD,
+    GOAL_PEER_RATIO,
+    GOAL_STEP_RATE,
     HOST_DEVICES_FLAG,
     ROOT,
     called_computations,
@@ -76,6 +78,7 @@ from common import (  # noqa: E402
     interleaved,
     markdown_table,
     quick_mode,
+    rollout_ends,
     same_results,
     section_preamble,
     split_batch_args,
@@ -99,8 +102,6 @@ MEMORY_TERM_MAX_MATMUL_SHARE = 0.5  # pieces with more of their FLOPs in matmuls
 GOAL_RATIO = 2.0  # RAY-TOLD plan / MPPI plan
 GOAL_PLAN_S = 10e-3
 GOAL_MATMUL_FRACTION = 0.5
-GOAL_STEP_RATE = 100_000
-GOAL_PEER_RATIO = 100.0
 COMPILE_CACHE_GOAL_S = 10.0
 
 
@@ -414,7 +415,7 @@ def pieces() -> tuple[dict, dict, dict]:
         -bounds,
         bounds,
     )
-    final_egos = obs[:4] + 0.5 * jax.random.normal(jax.random.PRNGKey(3), (k, 4))
+    final_egos = rollout_ends(obs, k)
     terminal_obs = jax.jit(lambda e: terminal_observations(e, goal, hyp, cfg, params_env))(
         final_egos
     )

@@ -33,6 +33,10 @@ section.
 """
 
 
+# The env goals, judged by both `make bench-env` and `make bench-roofline`.
+GOAL_STEP_RATE = 100_000  # env-steps/s of the full 256-env step
+GOAL_PEER_RATIO = 100.0  # x pysocialforce per env step, per core
+
 HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
 
@@ -61,6 +65,15 @@ def host_cores_as_devices() -> int:
     count = max(1, count or 1)
     os.environ["XLA_FLAGS"] = f"{flags} {HOST_DEVICES_FLAG}={count}".strip()
     return count
+
+
+def rollout_ends(obs: object, num_samples: int) -> object:
+    """Stand-in ends of a plan's rollouts, for timing the terminal casts and the value pass:
+    ``num_samples`` egos (K, 4) scattered with std 0.5 (m, m, rad, m/s) about the ego of
+    ``obs`` (obs_size,), from a fixed key."""
+    import jax
+
+    return obs[:4] + 0.5 * jax.random.normal(jax.random.PRNGKey(3), (num_samples, 4))
 
 
 def same_results(a: object, b: object) -> bool:

@@ -46,7 +46,10 @@ def main() -> None:
         plan=make_plan(cfg, EnvParams(), method.model_cfg),
         label=f"{method.label[:-1]}, {args.name})",
     )
-    folder = results_folder(args.results, "calibration", args.seeds, args.perception) / args.name
+    folder = (
+        results_folder(args.results, "calibration", args.seeds, perception=args.perception)
+        / args.name
+    )
     result = evaluate(method, seeds, folder)
     print(f"{method.label}: success {result['metrics']['success']} -> {folder}")
 

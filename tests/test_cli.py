@@ -45,7 +45,7 @@ def test_make_eval_never_writes_the_committed_results():
     assert results_folder(DEFAULT_RESULTS, "paper", perception="simulator") == Path(
         "runs/eval/simulator/paper"
     )
-    assert results_folder("results", "large", "5000:5100", "lidar") == Path(
+    assert results_folder("results", "large", "5000:5100", perception="lidar") == Path(
         "results/lidar/seeds_5000-5100"
     )
 

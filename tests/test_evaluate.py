@@ -484,13 +484,6 @@ def test_build_method_names_and_configs():
     assert build_method("policy", ckpt="checkpoints/raytold_cpu").ckpt == "checkpoints/raytold_cpu"
 
 
-def test_results_folder_names_suites_and_seed_ranges(tmp_path):
-    from raytold_jax.evaluate.cli import results_folder
-
-    assert results_folder(tmp_path, "large") == tmp_path / "large"
-    assert results_folder(tmp_path, "paper", "100000:100200") == tmp_path / "seeds_100000-100200"
-
-
 def test_method_order_puts_variants_beside_their_alpha():
     from raytold_jax.evaluate.table import method_order
 

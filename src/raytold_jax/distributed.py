@@ -102,9 +102,10 @@ def split_along(mesh: Mesh, axis: int, ndim: int) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec(*([None] * axis), DATA_AXIS))
 
 
-def shard_batch(tree: Any, mesh: Mesh, axis: int = 0) -> Any:
-    """``tree``'s arrays placed on ``mesh``, split along ``axis`` (each must divide evenly)."""
-    return jax.device_put(tree, jax.tree.map(lambda x: split_along(mesh, axis, np.ndim(x)), tree))
+def shard_batch(tree: Any, mesh: Mesh) -> Any:
+    """``tree``'s arrays placed on ``mesh``, split along their leading (batch) axis, which must
+    divide evenly."""
+    return jax.device_put(tree, jax.tree.map(lambda x: split_along(mesh, 0, np.ndim(x)), tree))
 
 
 def replicate(tree: Any, mesh: Mesh) -> Any:

@@ -293,12 +293,13 @@ def reproduction_line(new: Path, committed: Path) -> str:
 
 
 def results_folder(
-    root: str | Path, suite: str, seeds: str | None = None, perception: str | None = None
+    root: str | Path, suite: str, seeds: str | None = None, *, perception: str
 ) -> Path:
-    """Where a run's JSONs and table go: ``root/[<perception>/]<suite>``, or
-    ``root/[<perception>/]seeds_<start>-<stop>`` for a ``"START:STOP"`` seed range."""
-    regime = Path(root) if perception is None else Path(root) / perception
-    return regime / (suite if seeds is None else f"seeds_{seeds.replace(':', '-')}")
+    """Where a run's JSONs and table go: ``root/<perception>/<suite>``, or
+    ``root/<perception>/seeds_<start>-<stop>`` for a ``"START:STOP"`` seed range."""
+    return (
+        Path(root) / perception / (suite if seeds is None else f"seeds_{seeds.replace(':', '-')}")
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -379,9 +380,11 @@ def main(argv: list[str] | None = None) -> None:
         )
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
-    folder = results_folder(args.results, args.suite, args.seeds, args.perception)
+    folder = results_folder(args.results, args.suite, args.seeds, perception=args.perception)
     # A fresh `make eval` of one method is compared with the committed MPPI row of its suite.
-    reference = results_folder(COMMITTED_RESULTS, args.suite, args.seeds, args.perception)
+    reference = results_folder(
+        COMMITTED_RESULTS, args.suite, args.seeds, perception=args.perception
+    )
     result = evaluate(method, seeds, folder, reference=reference)
     if not is_main_process():
         return
