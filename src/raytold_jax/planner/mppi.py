@@ -57,6 +57,11 @@ def _check_regime(cfg: PlannerConfig, env_state: EnvState | None, caller: str) -
         )
 
 
+def _init_call(cfg: PlannerConfig) -> str:
+    """The ``init_plan_state`` call that builds a state for ``cfg``'s perception regime."""
+    return f"init_plan_state(obs, cfg{', env_state' if cfg.perception == 'simulator' else ''})"
+
+
 def _check_plan_state(state: PlanState, cfg: PlannerConfig, env_params: EnvParams) -> None:
     """Refuse, while ``plan`` traces, a state that is batched or built for other settings (the
     other perception regime, another observation size or horizon)."""
@@ -64,8 +69,7 @@ def _check_plan_state(state: PlanState, cfg: PlannerConfig, env_params: EnvParam
         held = "no obstacle snapshot" if state.obstacles is None else "an obstacle snapshot"
         raise ValueError(
             f"plan: PlannerConfig.perception={cfg.perception!r} but the planner state holds "
-            f"{held}; build it with init_plan_state(obs, cfg"
-            f"{', env_state' if cfg.perception == 'simulator' else ''})"
+            f"{held}; build it with {_init_call(cfg)}"
         )
     obs_shape, mean_shape = tuple(jnp.shape(state.obs)), tuple(jnp.shape(state.mean))
     if len(obs_shape) != 1:
@@ -83,8 +87,7 @@ def _check_plan_state(state: PlanState, cfg: PlannerConfig, env_params: EnvParam
     if mean_shape != (cfg.horizon, 2):
         raise ValueError(
             f"plan: the state's warm-start mean has shape {mean_shape}, but this planner's "
-            f"horizon is {cfg.horizon}: build the state with init_plan_state(obs, cfg"
-            f"{', env_state' if cfg.perception == 'simulator' else ''}) for the same "
+            f"horizon is {cfg.horizon}: build the state with {_init_call(cfg)} for the same "
             "PlannerConfig"
         )
 
