@@ -20,6 +20,7 @@ from raytold_jax.train.config import TrainConfig, preset
 from raytold_jax.validation import (
     check_bool,
     check_choice,
+    check_instance,
     check_int,
     check_number,
     check_pair,
@@ -115,6 +116,13 @@ def test_check_pair_bool_and_choice():
     assert check_choice("C", "m", "b", ("a", "b")) == "b"
     with pytest.raises(ValueError, match=r"^C\.m must be one of \('a', 'b'\), got 'c'$"):
         check_choice("C", "m", "c", ("a", "b"))
+    cfg = EnvParams()
+    assert check_instance("C", "env", cfg, (EnvParams,)) is cfg
+    assert check_instance("C", "planner", None, (PlannerConfig, type(None))) is None
+    with pytest.raises(
+        TypeError, match=r"^C\.planner must be of type PlannerConfig or None, got str$"
+    ):
+        check_instance("C", "planner", "raytold", (PlannerConfig, type(None)))
 
 
 @pytest.mark.parametrize("field", ["n_slots", "n_beams", "max_steps", "n_obstacles_min"])

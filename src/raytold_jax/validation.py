@@ -2,7 +2,8 @@
 ``TOLDConfig``, ``TrainConfig``, ``ReplayBuffer``).
 
 Each check returns the value unchanged when it is acceptable and otherwise raises ``ValueError``
-with the message ``"<Owner>.<field> must be <what>, got <repr>"``. A bool is never taken for an
+with the message ``"<Owner>.<field> must be <what>, got <repr>"`` (``check_instance``: a
+``TypeError`` naming the type). A bool is never taken for an
 int or a number (``True`` is an ``int`` to Python, but ``n_beams=True`` is a mistake), nor is a
 string for a number.
 """
@@ -186,4 +187,13 @@ def check_choice(owner: str, name: str, value: _T, choices: Sequence[_T]) -> _T:
     """``value`` if it is one of ``choices``."""
     if value not in choices:
         raise _fail(owner, name, f"one of {tuple(choices)}", value)
+    return value
+
+
+def check_instance(owner: str, name: str, value: _T, kinds: tuple[type, ...]) -> _T:
+    """``value`` if it is an instance of one of ``kinds`` (a nested config, say); otherwise a
+    ``TypeError`` naming the field and the types it takes."""
+    if not isinstance(value, kinds):
+        wanted = " or ".join("None" if k is type(None) else k.__name__ for k in kinds)
+        raise TypeError(f"{owner}.{name} must be of type {wanted}, got {type(value).__name__}")
     return value

@@ -9,7 +9,13 @@ from dataclasses import dataclass, field
 from raytold_jax.env import EnvParams
 from raytold_jax.planner.config import PlannerConfig, paper_config
 from raytold_jax.told.config import MODEL_PRESETS, TOLDConfig
-from raytold_jax.validation import check_bool, check_choice, check_int, check_number
+from raytold_jax.validation import (
+    check_bool,
+    check_choice,
+    check_instance,
+    check_int,
+    check_number,
+)
 
 BEHAVIOURS = ("policy", "planner")
 # Fields that only say how long to run and how often to report; a resumed run may change them.
@@ -62,18 +68,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         owner = "TrainConfig"
-        nested = {
-            "told": (TOLDConfig,),
-            "env": (EnvParams,),
-            "planner": (PlannerConfig, type(None)),
-        }
-        for name, kinds in nested.items():
-            value = getattr(self, name)
-            if not isinstance(value, kinds):
-                wanted = " or ".join("None" if k is type(None) else k.__name__ for k in kinds)
-                raise TypeError(
-                    f"TrainConfig.{name} must be of type {wanted}, got {type(value).__name__}"
-                )
+        check_instance(owner, "told", self.told, (TOLDConfig,))
+        check_instance(owner, "env", self.env, (EnvParams,))
+        check_instance(owner, "planner", self.planner, (PlannerConfig, type(None)))
         ints = (
             "n_envs",
             "batch_size",
