@@ -69,6 +69,7 @@ from common import (  # noqa: E402
     GOAL_STEP_RATE,
     HOST_DEVICES_FLAG,
     ROOT,
+    Timing,
     called_computations,
     calls_per_block,
     compile_seconds,
@@ -528,6 +529,85 @@ def train_pieces() -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
+# The value pass with less in it: what its dots leave for the rest
+
+
+ABLATIONS = "ablation"  # timer keys (ABLATIONS, name)
+ABLATION_WITHOUT_NORMS = "without its LayerNorms and SiLUs (SimNorm, softmax, normalisation kept)"
+ABLATION_DOTS_ALONE = "its dots alone, chained as the pass chains them (with their biases)"
+
+
+def _mlp_without_norms() -> type:
+    """``told.networks.MLP`` with its LayerNorms and hidden activations left out (the head's
+    SimNorm kept), with the same parameter names: the model as if they cost nothing."""
+    import flax.linen as nn
+
+    from raytold_jax.told.networks import MLP
+
+    class MLPWithoutNorms(MLP):
+        @nn.compact
+        def __call__(self, x: jax.Array) -> jax.Array:
+            for width in self.hidden:
+                x = nn.Dense(width)(x)
+            x = nn.Dense(self.out)(x)
+            return x if self.head_act is None else self.head_act(x)
+
+    return MLPWithoutNorms
+
+
+@contextlib.contextmanager
+def networks_without_norms() -> Iterator[None]:
+    """While tracing inside this block, the TOLD networks are built without their LayerNorms
+    and hidden activations (``told.networks`` builds its modules from ``MLP`` at each call)."""
+    from raytold_jax.told import networks
+
+    shipped = networks.MLP
+    networks.MLP = _mlp_without_norms()
+    try:
+        yield
+    finally:
+        networks.MLP = shipped
+
+
+def dense_chain(layers: dict, x: jax.Array) -> jax.Array:
+    """``x`` through a module's Dense layers alone, ``Dense_0`` first: x @ kernel + bias."""
+    for i in range(sum(name.startswith("Dense_") for name in layers)):
+        x = x @ layers[f"Dense_{i}"]["kernel"] + layers[f"Dense_{i}"]["bias"]
+    return x
+
+
+def value_dots_alone(model: dict, features: jax.Array) -> jax.Array:
+    """The fused value pass's dots with nothing between them: the encoder's Dense layers on
+    the normalised features (K, feature_dim), the policy's on the latents, each Q head's on
+    (latent, first two policy outputs); the logits (num_q, K, num_bins)."""
+    z = dense_chain(model["encoder"], features)
+    action = dense_chain(model["policy"], z)[:, :2]
+    za = jnp.concatenate([z, action], axis=-1)
+    return jax.vmap(dense_chain, in_axes=(0, None))(model["q"], za)
+
+
+def value_ablations(
+    value: tuple[Callable, tuple], model_cfg: object
+) -> dict[str, tuple[Callable, tuple]]:
+    """The fused value pass ``(fn, (model, terminal_obs))`` with less in it, each ``(fn,
+    args)``: without its LayerNorms and SiLUs (the most a rewrite of them could gain), and
+    its dots alone (the most a rewrite of everything between them could gain)."""
+    from raytold_jax.told.normalize import normalize_observation
+
+    value_fn, (model, terminal_obs) = value
+
+    def without_norms(m: dict, o: jax.Array) -> jax.Array:
+        with networks_without_norms():
+            return value_fn(m, o)
+
+    features = jax.jit(normalize_observation, static_argnums=1)(terminal_obs, model_cfg)
+    return {
+        ABLATION_WITHOUT_NORMS: (without_norms, (model, terminal_obs)),
+        ABLATION_DOTS_ALONE: (value_dots_alone, (model, features)),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
 # Ceilings
 
 
@@ -664,6 +744,10 @@ def main() -> None:
     for shape in value_dots:
         for form, timer in shape_timers(shape).items():
             timers[(shape, form)] = timer
+    ablations = value_ablations((value_fn, value_args), info["model_cfg"])
+    for name, (fn, args) in ablations.items():
+        jitted_ablation = jax.jit(fn)
+        timers[ABLATIONS, name] = lambda f=jitted_ablation, a=args: jax.block_until_ready(f(*a))
     split_same = {}
     mesh = data_mesh()
     if mesh.devices.size > 1:
@@ -682,6 +766,7 @@ def main() -> None:
             for shape in value_dots
         },
     }
+    profiles["ablations"] = {name: timed.pop((ABLATIONS, name)) for name in ablations}
 
     cache = None if quick else compile_cache_runs()
     peer, peer_source = pysf_rate()
@@ -708,7 +793,9 @@ def bound_at_shapes(
     return dots_s, dots_s + rest_s + piece_cost["transcendentals"] / tr_peak
 
 
-def value_shapes_text(profiles: dict, value_cost: dict, mm_peak: float, tr_peak: float) -> dict:
+def value_shapes_text(
+    profiles: dict, value_cost: dict, value_timing: Timing, mm_peak: float, tr_peak: float
+) -> dict:
     """The value pass against the matmul rate of its own shapes: its lower bound there and the
     lines and tables of the section's subsection on it."""
     shapes, kernels = profiles["shapes"], profiles["value"]
@@ -788,8 +875,64 @@ def value_shapes_text(profiles: dict, value_cost: dict, mm_peak: float, tr_peak:
                 for k in rest[:VALUE_KERNELS_SHOWN]
             ],
         ),
+        "",
+        *ablation_lines(value_cost["flops"], value_timing, profiles["ablations"], mm_peak),
     ]
-    return {"bound": bound, "rest_s": in_rest, "lines": lines}
+    fractions = {
+        name: value_cost["flops"] / timing.median / mm_peak
+        for name, timing in profiles["ablations"].items()
+    }
+    return {"bound": bound, "rest_s": in_rest, "lines": lines, "ablations": fractions}
+
+
+def ablation_verdict(fractions: dict[str, float], shipped: float) -> str:
+    """The goal line's sentence on the ablations: ``fractions`` (each one's share of the matmul
+    ceiling from its median, as the goal is judged) against the ``shipped`` pass's share."""
+    without, alone = fractions[ABLATION_WITHOUT_NORMS], fractions[ABLATION_DOTS_ALONE]
+    if without < GOAL_MATMUL_FRACTION:
+        reach = "so in this run no rewrite of them alone could meet the goal"
+    else:
+        # Times in units of the pass's FLOPs at the ceiling: 1 / share.
+        budget, now = 1 / GOAL_MATMUL_FRACTION - 1 / without, 1 / shipped - 1 / without
+        reach = f"so the goal leaves them {budget / now:.0%} of the time they take now"
+    return (
+        f" With its LayerNorms and SiLUs deleted, the pass would reach {without:.1%} from its "
+        f"median ({reach}); its dots alone, chained, {alone:.1%}."
+    )
+
+
+def ablation_lines(flops: float, shipped: Timing, ablations: dict, mm_peak: float) -> list[str]:
+    """The value pass as shipped and with less in it (``value_ablations``' timings), each as
+    the share of the matmul ceiling the shipped pass's ``flops`` would reach at its time."""
+    rows = [
+        [
+            label,
+            fmt_ms(timing.median),
+            fmt_ms(timing.best),
+            f"{flops / timing.median / mm_peak:.1%}",
+            f"{flops / timing.best / mm_peak:.1%}",
+            f"{timing.cores_used:.2f}",
+        ]
+        for label, timing in {"as `plan` runs it": shipped, **ablations}.items()
+    ]
+    return [
+        "The same pass with less in it, timed round-robin with the pieces above: without the "
+        "LayerNorms and SiLUs (TD-MPC2's, SPEC §3), the most any rewrite of them could gain; and "
+        "its dots alone, one after the other as in the pass, the most a rewrite of everything "
+        "between them could gain. Each share is the shipped pass's FLOPs over that time:",
+        "",
+        markdown_table(
+            [
+                "the value pass, K = 256",
+                "median",
+                "fastest",
+                "of matmul ceiling (median)",
+                "of matmul ceiling (fastest)",
+                "cores busy",
+            ],
+            rows,
+        ),
+    ]
 
 
 def _median_first(runs: list[dict]) -> float:
@@ -1018,7 +1161,9 @@ def render(
 
     step_kernels = profiles["step"]
     kernel_time = max(sum(k.seconds for k in step_kernels), 1e-12)
-    shapes = value_shapes_text(profiles, c("fused value pass"), mm_peak, tr_peak)
+    shapes = value_shapes_text(
+        profiles, c("fused value pass"), timed[name_of("fused value pass")], mm_peak, tr_peak
+    )
     iterations = info["iterations"]
     # The plan's pieces wait on each other (rollout -> casts -> value pass; the next iteration
     # samples around this one's mean), so their lower bounds add up. Strictly: the physics at
@@ -1096,7 +1241,8 @@ def render(
             f"at that bound, against {shapes['bound'] / value_t:.0%} now. What stands between "
             f"is mostly the {fmt_ms(shapes['rest_s'])} of kernels between the dots (LayerNorm "
             "statistics, activations, softmax, layout copies: the table above)."
-        ),
+        )
+        + ablation_verdict(shapes["ablations"], value_frac),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
         f"{verdict(max(step_rate, step_rate_split) >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} "
         f"measured in a {env_steps('env steps in') // 256}-step `lax.scan` on one device"

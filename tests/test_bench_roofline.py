@@ -152,3 +152,61 @@ def test_host_cores_as_devices_asks_before_jax_starts_and_leaves_a_started_proce
         [sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True
     )
     assert given.stdout.split() == ["3", "3"], given.stderr
+
+
+def _smoke_model() -> tuple[dict, object, jax.Array]:
+    from raytold_jax.told import MODEL_PRESETS, init_params
+
+    cfg = MODEL_PRESETS["smoke"]
+    obs = jax.random.uniform(jax.random.PRNGKey(1), (6, 186), minval=-1.0, maxval=1.0)
+    return init_params(jax.random.PRNGKey(0), cfg), cfg, obs
+
+
+def test_networks_without_norms_leave_out_the_layernorms_and_activations_and_restore_them() -> None:
+    from raytold_jax.told import encode, networks
+    from raytold_jax.told.math import simnorm
+    from raytold_jax.told.normalize import normalize_observation
+
+    params, cfg, obs = _smoke_model()
+    shipped_mlp = networks.MLP
+    with bench_roofline.networks_without_norms():
+        bare = encode(params, obs, cfg)
+    assert networks.MLP is shipped_mlp
+    features = normalize_observation(obs, cfg)
+    by_hand = simnorm(bench_roofline.dense_chain(params["encoder"], features), cfg.simnorm_dim)
+    assert jnp.allclose(bare, by_hand, atol=1e-6)
+    assert not jnp.allclose(encode(params, obs, cfg), bare, atol=1e-3)  # the shipped one is back
+    with pytest.raises(RuntimeError), bench_roofline.networks_without_norms():
+        raise RuntimeError("a failing trace")
+    assert networks.MLP is shipped_mlp
+
+
+def test_value_dots_alone_run_exactly_the_fused_value_pass_dots() -> None:
+    from raytold_jax.planner.latent import terminal_value
+    from raytold_jax.told.normalize import normalize_observation
+
+    params, cfg, obs = _smoke_model()
+    ablations = bench_roofline.value_ablations(
+        (lambda m, o: terminal_value(m, o, cfg), (params, obs)), cfg
+    )
+
+    def dots(fn, *args) -> object:
+        return bench_roofline.dot_uses(jax.make_jaxpr(fn)(*args).jaxpr)
+
+    shipped = dots(lambda m, o: terminal_value(m, o, cfg), params, obs)
+    alone_fn, alone_args = ablations[bench_roofline.ABLATION_DOTS_ALONE]
+    assert jnp.allclose(alone_args[1], normalize_observation(obs, cfg), atol=1e-6)
+    assert dots(alone_fn, *alone_args) == shipped
+    without_fn, without_args = ablations[bench_roofline.ABLATION_WITHOUT_NORMS]
+    assert dots(without_fn, *without_args) == shipped
+    assert without_fn(*without_args).shape == (obs.shape[0],)
+
+
+def test_ablation_verdict_says_whether_a_rewrite_of_the_norms_could_meet_the_goal() -> None:
+    br = bench_roofline
+    goal = br.GOAL_MATMUL_FRACTION
+    below = {br.ABLATION_WITHOUT_NORMS: goal - 0.05, br.ABLATION_DOTS_ALONE: goal + 0.07}
+    assert "no rewrite of them alone could meet the goal" in br.ablation_verdict(below, 0.4)
+    # shipped at 40%, deleted at 62.5%: 1/0.5 - 1/0.625 = 0.4 of 1/0.4 - 1/0.625 = 0.9
+    above = {br.ABLATION_WITHOUT_NORMS: 0.625, br.ABLATION_DOTS_ALONE: 0.7}
+    assert "leaves them 44% of the time they take now" in br.ablation_verdict(above, 0.4)
