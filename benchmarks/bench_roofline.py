@@ -878,26 +878,39 @@ def value_shapes_text(
         "",
         *ablation_lines(value_cost["flops"], value_timing, profiles["ablations"], mm_peak),
     ]
-    fractions = {
-        name: value_cost["flops"] / timing.median / mm_peak
-        for name, timing in profiles["ablations"].items()
-    }
-    return {"bound": bound, "rest_s": in_rest, "lines": lines, "ablations": fractions}
+    medians = {name: timing.median for name, timing in profiles["ablations"].items()}
+    return {"bound": bound, "rest_s": in_rest, "lines": lines, "ablations": medians}
 
 
-def ablation_verdict(fractions: dict[str, float], shipped: float) -> str:
-    """The goal line's sentence on the ablations: ``fractions`` (each one's share of the matmul
-    ceiling from its median, as the goal is judged) against the ``shipped`` pass's share."""
-    without, alone = fractions[ABLATION_WITHOUT_NORMS], fractions[ABLATION_DOTS_ALONE]
-    if without < GOAL_MATMUL_FRACTION:
+def ablation_verdict(shipped_s: float, without_s: float, alone_s: float, goal_s: float) -> str:
+    """The goal line's sentences on the ablations, from medians (s) as the goal is judged: the
+    shipped pass, the pass without its LayerNorms and SiLUs, its dots alone, and the time the
+    goal allows (``goal_s``)."""
+
+    def share(seconds: float) -> str:  # of the matmul ceiling, for the shipped pass's FLOPs
+        return f"{GOAL_MATMUL_FRACTION * goal_s / seconds:.1%}"
+
+    if without_s > goal_s:
         reach = "so in this run no rewrite of them alone could meet the goal"
     else:
-        # Times in units of the pass's FLOPs at the ceiling: 1 / share.
-        budget, now = 1 / GOAL_MATMUL_FRACTION - 1 / without, 1 / shipped - 1 / without
-        reach = f"so the goal leaves them {budget / now:.0%} of the time they take now"
+        reach = (
+            f"so the goal leaves them {(goal_s - without_s) / (shipped_s - without_s):.0%} of "
+            "the time they take now"
+        )
+    if alone_s > goal_s:
+        between = (
+            f"more than the goal's {fmt_ms(goal_s)}: in this run the goal is out of reach of "
+            "any rewrite of what lies between the dots"
+        )
+    else:
+        between = (
+            f"the goal's {fmt_ms(goal_s)} leaves everything between them "
+            f"{fmt_ms(goal_s - alone_s)}, against the {fmt_ms(shipped_s - alone_s)} it takes now"
+        )
     return (
-        f" With its LayerNorms and SiLUs deleted, the pass would reach {without:.1%} from its "
-        f"median ({reach}); its dots alone, chained, {alone:.1%}."
+        f" With its LayerNorms and SiLUs deleted, the pass would take {fmt_ms(without_s)} "
+        f"({share(without_s)} of the ceiling; {reach}). Its dots alone, chained as in the pass, "
+        f"take {fmt_ms(alone_s)} ({share(alone_s)}): {between}."
     )
 
 
@@ -1242,7 +1255,12 @@ def render(
             f"is mostly the {fmt_ms(shapes['rest_s'])} of kernels between the dots (LayerNorm "
             "statistics, activations, softmax, layout copies: the table above)."
         )
-        + ablation_verdict(shapes["ablations"], value_frac),
+        + ablation_verdict(
+            value_t,
+            shapes["ablations"][ABLATION_WITHOUT_NORMS],
+            shapes["ablations"][ABLATION_DOTS_ALONE],
+            value_goal_s,
+        ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
         f"{verdict(max(step_rate, step_rate_split) >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} "
         f"measured in a {env_steps('env steps in') // 256}-step `lax.scan` on one device"

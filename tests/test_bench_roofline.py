@@ -202,11 +202,14 @@ def test_value_dots_alone_run_exactly_the_fused_value_pass_dots() -> None:
     assert without_fn(*without_args).shape == (obs.shape[0],)
 
 
-def test_ablation_verdict_says_whether_a_rewrite_of_the_norms_could_meet_the_goal() -> None:
-    br = bench_roofline
-    goal = br.GOAL_MATMUL_FRACTION
-    below = {br.ABLATION_WITHOUT_NORMS: goal - 0.05, br.ABLATION_DOTS_ALONE: goal + 0.07}
-    assert "no rewrite of them alone could meet the goal" in br.ablation_verdict(below, 0.4)
-    # shipped at 40%, deleted at 62.5%: 1/0.5 - 1/0.625 = 0.4 of 1/0.4 - 1/0.625 = 0.9
-    above = {br.ABLATION_WITHOUT_NORMS: 0.625, br.ABLATION_DOTS_ALONE: 0.7}
-    assert "leaves them 44% of the time they take now" in br.ablation_verdict(above, 0.4)
+def test_ablation_verdict_says_what_the_goal_leaves_for_the_work_between_the_dots() -> None:
+    verdict = bench_roofline.ablation_verdict
+    # shipped 8 ms, without the norms 6 ms, the dots alone 5 ms, the goal 6.5 ms
+    text = verdict(8e-3, 6e-3, 5e-3, 6.5e-3)
+    assert "leaves them 25% of the time they take now" in text
+    assert "leaves everything between them 1.5 ms, against the 3 ms it takes now" in text
+    assert f"({bench_roofline.GOAL_MATMUL_FRACTION * 6.5 / 5:.1%})" in text
+    # the goal below what the ablations take: out of reach of either rewrite
+    text = verdict(8e-3, 6e-3, 5e-3, 4.5e-3)
+    assert "no rewrite of them alone could meet the goal" in text
+    assert "out of reach of any rewrite of what lies between the dots" in text
