@@ -882,10 +882,12 @@ def value_shapes_text(
     return {"bound": bound, "rest_s": in_rest, "lines": lines, "ablations": medians}
 
 
-def ablation_verdict(shipped_s: float, without_s: float, alone_s: float, goal_s: float) -> str:
+def ablation_verdict(
+    shipped_s: float, without_s: float, alone_s: float, transcendentals_s: float, goal_s: float
+) -> str:
     """The goal line's sentences on the ablations, from medians (s) as the goal is judged: the
-    shipped pass, the pass without its LayerNorms and SiLUs, its dots alone, and the time the
-    goal allows (``goal_s``)."""
+    shipped pass, the pass without its LayerNorms and SiLUs, its dots alone; the pass's
+    transcendentals at the exp/sqrt ceiling, and the time the goal allows (``goal_s``)."""
 
     def share(seconds: float) -> str:  # of the matmul ceiling, for the shipped pass's FLOPs
         return f"{GOAL_MATMUL_FRACTION * goal_s / seconds:.1%}"
@@ -897,15 +899,19 @@ def ablation_verdict(shipped_s: float, without_s: float, alone_s: float, goal_s:
             f"so the goal leaves them {(goal_s - without_s) / (shipped_s - without_s):.0%} of "
             "the time they take now"
         )
-    if alone_s > goal_s:
+    floor_s = alone_s + transcendentals_s
+    if floor_s > goal_s:
         between = (
-            f"more than the goal's {fmt_ms(goal_s)}: in this run the goal is out of reach of "
-            "any rewrite of what lies between the dots"
+            f"with the pass's transcendentals at the exp/sqrt ceiling ({fmt_ms(transcendentals_s)})"
+            f" that is {fmt_ms(floor_s)}, more than the goal's {fmt_ms(goal_s)}: in this run the "
+            "goal is out of reach of any rewrite of what lies between the dots, bound by the "
+            "matmul rate of the model's shapes as XLA:CPU chains them"
         )
     else:
         between = (
             f"the goal's {fmt_ms(goal_s)} leaves everything between them "
-            f"{fmt_ms(goal_s - alone_s)}, against the {fmt_ms(shipped_s - alone_s)} it takes now"
+            f"{fmt_ms(goal_s - alone_s)} (their transcendentals need {fmt_ms(transcendentals_s)} "
+            f"at the exp/sqrt ceiling), against the {fmt_ms(shipped_s - alone_s)} it takes now"
         )
     return (
         f" With its LayerNorms and SiLUs deleted, the pass would take {fmt_ms(without_s)} "
@@ -1242,8 +1248,9 @@ def render(
         f"from its median; {value_frac_best:.1%} from its fastest of the {repeats} repeats, the "
         "statistic the ceiling is taken as"
         + split_text("fused value pass", f"{value_frac_split:.1%}")
-        + ", which a plan does not gain from: docs/roofline.md). At its own matmul shapes the pass "
-        f"can reach at most {value_c['flops'] / shapes['bound'] / mm_peak:.0%} of the ceiling "
+        + ", which a plan does not gain from: docs/roofline.md). With each dot at the rate its "
+        "shape reaches alone (fastest repeats, above), the pass can reach at most "
+        f"{value_c['flops'] / shapes['bound'] / mm_peak:.0%} of the ceiling "
         f"({fmt_ms(value_t)} "
         f"measured against a bound of {fmt_ms(shapes['bound'])}): "
         + (
@@ -1259,6 +1266,7 @@ def render(
             value_t,
             shapes["ablations"][ABLATION_WITHOUT_NORMS],
             shapes["ablations"][ABLATION_DOTS_ALONE],
+            value_c["transcendentals"] / tr_peak,
             value_goal_s,
         ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "

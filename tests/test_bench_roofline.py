@@ -204,12 +204,14 @@ def test_value_dots_alone_run_exactly_the_fused_value_pass_dots() -> None:
 
 def test_ablation_verdict_says_what_the_goal_leaves_for_the_work_between_the_dots() -> None:
     verdict = bench_roofline.ablation_verdict
-    # shipped 8 ms, without the norms 6 ms, the dots alone 5 ms, the goal 6.5 ms
-    text = verdict(8e-3, 6e-3, 5e-3, 6.5e-3)
+    # shipped 8 ms, without the norms 6 ms, the dots alone 5 ms, transcendentals 0.5 ms, goal 6.5
+    text = verdict(8e-3, 6e-3, 5e-3, 0.5e-3, 6.5e-3)
     assert "leaves them 25% of the time they take now" in text
-    assert "leaves everything between them 1.5 ms, against the 3 ms it takes now" in text
+    assert "leaves everything between them 1.5 ms (their transcendentals need 500 µs" in text
+    assert "against the 3 ms it takes now" in text
     assert f"({bench_roofline.GOAL_MATMUL_FRACTION * 6.5 / 5:.1%})" in text
-    # the goal below what the ablations take: out of reach of either rewrite
-    text = verdict(8e-3, 6e-3, 5e-3, 4.5e-3)
+    # the dots alone and the transcendentals at their ceiling over the goal: bound
+    text = verdict(8e-3, 6e-3, 5e-3, 0.5e-3, 5.2e-3)
     assert "no rewrite of them alone could meet the goal" in text
+    assert "5.5 ms, more than the goal's 5.2 ms" in text
     assert "out of reach of any rewrite of what lies between the dots" in text
