@@ -60,6 +60,7 @@ if __name__ == "__main__":
     host_cores_as_devices()
 pin_xla_cpu()
 
+import flax.linen as nn  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -88,6 +89,7 @@ from common import (  # noqa: E402
 )
 
 from raytold_jax.distributed import data_mesh  # noqa: E402
+from raytold_jax.told import networks  # noqa: E402
 
 HEADING = "## Roofline (make bench-roofline)"
 # The batched pieces that are also timed with their batch (envs, or the planner's K samples)
@@ -537,32 +539,24 @@ ABLATION_WITHOUT_NORMS = "without its LayerNorms and SiLUs (SimNorm, softmax, no
 ABLATION_DOTS_ALONE = "its dots alone, chained as the pass chains them (with their biases)"
 
 
-def _mlp_without_norms() -> type:
+class MLPWithoutNorms(networks.MLP):
     """``told.networks.MLP`` with its LayerNorms and hidden activations left out (the head's
     SimNorm kept), with the same parameter names: the model as if they cost nothing."""
-    import flax.linen as nn
 
-    from raytold_jax.told.networks import MLP
-
-    class MLPWithoutNorms(MLP):
-        @nn.compact
-        def __call__(self, x: jax.Array) -> jax.Array:
-            for width in self.hidden:
-                x = nn.Dense(width)(x)
-            x = nn.Dense(self.out)(x)
-            return x if self.head_act is None else self.head_act(x)
-
-    return MLPWithoutNorms
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.Dense(width)(x)
+        x = nn.Dense(self.out)(x)
+        return x if self.head_act is None else self.head_act(x)
 
 
 @contextlib.contextmanager
 def networks_without_norms() -> Iterator[None]:
     """While tracing inside this block, the TOLD networks are built without their LayerNorms
     and hidden activations (``told.networks`` builds its modules from ``MLP`` at each call)."""
-    from raytold_jax.told import networks
-
     shipped = networks.MLP
-    networks.MLP = _mlp_without_norms()
+    networks.MLP = MLPWithoutNorms
     try:
         yield
     finally:
