@@ -48,6 +48,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NamedTuple
+from unittest import mock
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import host_cores_as_devices  # noqa: E402
@@ -535,8 +536,11 @@ def train_pieces() -> dict:
 
 
 ABLATIONS = "ablation"  # timer keys (ABLATIONS, name)
-ABLATION_WITHOUT_NORMS = "without its LayerNorms and SiLUs (SimNorm, softmax, normalisation kept)"
-ABLATION_DOTS_ALONE = "its dots alone, chained as the pass chains them (with their biases)"
+ABLATION_WITHOUT_NORMS = (
+    "without its LayerNorms and activations (SimNorm, softmax, normalisation kept)"
+)
+ABLATION_DOTS_ALONE = "its dots alone with their biases, chained as in the pass"
+NO_REWRITE_OF_NORMS = "; so no rewrite of them alone could meet the goal"
 
 
 class MLPWithoutNorms(networks.MLP):
@@ -551,16 +555,10 @@ class MLPWithoutNorms(networks.MLP):
         return x if self.head_act is None else self.head_act(x)
 
 
-@contextlib.contextmanager
-def networks_without_norms() -> Iterator[None]:
+def networks_without_norms() -> contextlib.AbstractContextManager:
     """While tracing inside this block, the TOLD networks are built without their LayerNorms
     and hidden activations (``told.networks`` builds its modules from ``MLP`` at each call)."""
-    shipped = networks.MLP
-    networks.MLP = MLPWithoutNorms
-    try:
-        yield
-    finally:
-        networks.MLP = shipped
+    return mock.patch.object(networks, "MLP", MLPWithoutNorms)
 
 
 def dense_chain(layers: dict, x: jax.Array) -> jax.Array:
@@ -584,8 +582,9 @@ def value_ablations(
     value: tuple[Callable, tuple], model_cfg: object
 ) -> dict[str, tuple[Callable, tuple]]:
     """The fused value pass ``(fn, (model, terminal_obs))`` with less in it, each ``(fn,
-    args)``: without its LayerNorms and SiLUs (the most a rewrite of them could gain), and
-    its dots alone (the most a rewrite of everything between them could gain)."""
+    args)``: without its LayerNorms and activations (the most a rewrite of them could gain),
+    and its dots alone with their biases, on features normalised beforehand and without the
+    value's decode (the most a rewrite of everything but the dots could gain)."""
     from raytold_jax.told.normalize import normalize_observation
 
     value_fn, (model, terminal_obs) = value
@@ -732,16 +731,14 @@ def main() -> None:
     value_dots = dot_uses(jax.make_jaxpr(value_fn)(*value_args).jaxpr)
 
     print("timing ...", flush=True)
-    jitted = {name: jax.jit(fn) for name, (fn, _) in raw.items()}
-    for name, (_, args) in raw.items():
-        timers[name] = lambda f=jitted[name], a=args: jax.block_until_ready(f(*a))
+    ablations = value_ablations((value_fn, value_args), info["model_cfg"])
+    programs = {**raw, **{(ABLATIONS, name): piece for name, piece in ablations.items()}}
+    jitted = {key: jax.jit(fn) for key, (fn, _) in programs.items()}
+    for key, (_, args) in programs.items():
+        timers[key] = lambda f=jitted[key], a=args: jax.block_until_ready(f(*a))
     for shape in value_dots:
         for form, timer in shape_timers(shape).items():
             timers[(shape, form)] = timer
-    ablations = value_ablations((value_fn, value_args), info["model_cfg"])
-    for name, (fn, args) in ablations.items():
-        jitted_ablation = jax.jit(fn)
-        timers[ABLATIONS, name] = lambda f=jitted_ablation, a=args: jax.block_until_ready(f(*a))
     split_same = {}
     mesh = data_mesh()
     if mesh.devices.size > 1:
@@ -872,45 +869,63 @@ def value_shapes_text(
         "",
         *ablation_lines(value_cost["flops"], value_timing, profiles["ablations"], mm_peak),
     ]
-    medians = {name: timing.median for name, timing in profiles["ablations"].items()}
-    return {"bound": bound, "rest_s": in_rest, "lines": lines, "ablations": medians}
+    return {"bound": bound, "rest_s": in_rest, "lines": lines}
 
 
 def ablation_verdict(
-    shipped_s: float, without_s: float, alone_s: float, transcendentals_s: float, goal_s: float
+    *,
+    shipped_s: float,
+    without_s: float,
+    alone_s: float,
+    alone_best_s: float,
+    transcendentals_s: float,
+    between_s: float,
+    goal_s: float,
 ) -> str:
-    """The goal line's sentences on the ablations, from medians (s) as the goal is judged: the
-    shipped pass, the pass without its LayerNorms and SiLUs, its dots alone; the pass's
-    transcendentals at the exp/sqrt ceiling, and the time the goal allows (``goal_s``)."""
+    """The goal line's sentences on what stands between the value pass and its goal, from
+    medians (s) as the goal is judged: the shipped pass, the pass without its LayerNorms and
+    activations, its dots alone (and their fastest repeat); the pass's transcendentals at the
+    exp/sqrt ceiling, its profiled kernels between the dots, and the time the goal allows.
+    Empty when the pass meets the goal."""
+    if shipped_s <= goal_s:
+        return ""
 
-    def share(seconds: float) -> str:  # of the matmul ceiling, for the shipped pass's FLOPs
+    def share(seconds: float) -> str:  # of the matmul ceiling, at the shipped pass's FLOPs
         return f"{GOAL_MATMUL_FRACTION * goal_s / seconds:.1%}"
 
+    without = (
+        f" With its LayerNorms and activations deleted, the pass would take {fmt_ms(without_s)} "
+        f"({share(without_s)} of the ceiling at the shipped pass's FLOPs"
+    )
+    alone = (
+        f" Chained as the pass runs them, its dots alone with their biases take "
+        f"{fmt_ms(alone_s)} ({share(alone_s)}; {fmt_ms(alone_best_s)} at their fastest)"
+    )
+    floor_s, floor_best_s = alone_s + transcendentals_s, alone_best_s + transcendentals_s
     if without_s > goal_s:
-        reach = "so in this run no rewrite of them alone could meet the goal"
-    else:
-        reach = (
-            f"so the goal leaves them {(goal_s - without_s) / (shipped_s - without_s):.0%} of "
-            "the time they take now"
+        without += NO_REWRITE_OF_NORMS
+    elif floor_s <= goal_s and shipped_s > without_s:
+        without += (
+            f"; the goal leaves them {(goal_s - without_s) / (shipped_s - without_s):.0%} of the "
+            "time they take now"
         )
-    floor_s = alone_s + transcendentals_s
+    without += ")."
     if floor_s > goal_s:
-        between = (
-            f"with the pass's transcendentals at the exp/sqrt ceiling ({fmt_ms(transcendentals_s)})"
-            f" that is {fmt_ms(floor_s)}, more than the goal's {fmt_ms(goal_s)}: in this run the "
-            "goal is out of reach of any rewrite of what lies between the dots, bound by the "
-            "matmul rate of the model's shapes as XLA:CPU chains them"
-        )
-    else:
-        between = (
-            f"the goal's {fmt_ms(goal_s)} leaves everything between them "
-            f"{fmt_ms(goal_s - alone_s)} (their transcendentals need {fmt_ms(transcendentals_s)} "
-            f"at the exp/sqrt ceiling), against the {fmt_ms(shipped_s - alone_s)} it takes now"
+        return (
+            without + alone + f"; with the pass's transcendentals at the exp/sqrt ceiling "
+            f"({fmt_ms(transcendentals_s)}) that is {fmt_ms(floor_s)}, more than the goal's "
+            f"{fmt_ms(goal_s)}: on this run's medians no rewrite of the kernels between the dots "
+            "could meet the goal on its own, and the dots themselves would have to run faster "
+            f"(from the fastest repeat: {fmt_ms(floor_best_s)} against {fmt_ms(goal_s)})."
         )
     return (
-        f" With its LayerNorms and SiLUs deleted, the pass would take {fmt_ms(without_s)} "
-        f"({share(without_s)} of the ceiling; {reach}). Its dots alone, chained as in the pass, "
-        f"take {fmt_ms(alone_s)} ({share(alone_s)}): {between}."
+        f" What stands between is mostly the {fmt_ms(between_s)} of kernels between the dots "
+        "(LayerNorm statistics, activations, softmax, layout copies: the table above)."
+        + without
+        + alone
+        + f": the goal's {fmt_ms(goal_s)} leaves the rest of the pass "
+        f"{fmt_ms(goal_s - alone_s)} (its transcendentals need {fmt_ms(transcendentals_s)} at "
+        f"the exp/sqrt ceiling), against the {fmt_ms(shipped_s - alone_s)} it takes now."
     )
 
 
@@ -929,10 +944,12 @@ def ablation_lines(flops: float, shipped: Timing, ablations: dict, mm_peak: floa
         for label, timing in {"as `plan` runs it": shipped, **ablations}.items()
     ]
     return [
-        "The same pass with less in it, timed round-robin with the pieces above: without the "
-        "LayerNorms and SiLUs (TD-MPC2's, SPEC §3), the most any rewrite of them could gain; and "
-        "its dots alone, one after the other as in the pass, the most a rewrite of everything "
-        "between them could gain. Each share is the shipped pass's FLOPs over that time:",
+        "The same pass with less in it, timed round-robin with the pieces above: without its "
+        "LayerNorms (TD-MPC2's) and activations (SiLU in the shipped model, the cpu preset's "
+        "stand-in for TD-MPC2's Mish), the most any rewrite of them could gain; and its dots "
+        "alone with their biases, one after the other as in the pass, on features normalised "
+        "beforehand and without the value's decode, the most a rewrite of everything but the "
+        "dots could gain. Each share is the shipped pass's FLOPs over that time:",
         "",
         markdown_table(
             [
@@ -1252,16 +1269,16 @@ def render(
             if value_c["flops"] / shapes["bound"] / mm_peak < GOAL_MATMUL_FRACTION
             else "the goal is within that bound: it needs the pass in "
             f"{fmt_ms(value_goal_s)}, {shapes['bound'] / value_goal_s:.0%} of the pass's speed "
-            f"at that bound, against {shapes['bound'] / value_t:.0%} now. What stands between "
-            f"is mostly the {fmt_ms(shapes['rest_s'])} of kernels between the dots (LayerNorm "
-            "statistics, activations, softmax, layout copies: the table above)."
+            f"at that bound, against {shapes['bound'] / value_t:.0%} now."
         )
         + ablation_verdict(
-            value_t,
-            shapes["ablations"][ABLATION_WITHOUT_NORMS],
-            shapes["ablations"][ABLATION_DOTS_ALONE],
-            value_c["transcendentals"] / tr_peak,
-            value_goal_s,
+            shipped_s=value_t,
+            without_s=profiles["ablations"][ABLATION_WITHOUT_NORMS].median,
+            alone_s=profiles["ablations"][ABLATION_DOTS_ALONE].median,
+            alone_best_s=profiles["ablations"][ABLATION_DOTS_ALONE].best,
+            transcendentals_s=value_c["transcendentals"] / tr_peak,
+            between_s=shapes["rest_s"],
+            goal_s=value_goal_s,
         ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
         f"{verdict(max(step_rate, step_rate_split) >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} "

@@ -200,18 +200,41 @@ def test_value_dots_alone_run_exactly_the_fused_value_pass_dots() -> None:
     without_fn, without_args = ablations[bench_roofline.ABLATION_WITHOUT_NORMS]
     assert dots(without_fn, *without_args) == shipped
     assert without_fn(*without_args).shape == (obs.shape[0],)
+    # the patch took: the shipped pass's LayerNorms' rsqrt is gone
+    shipped_text = str(jax.make_jaxpr(lambda m, o: terminal_value(m, o, cfg))(params, obs))
+    assert "rsqrt" in shipped_text
+    assert "rsqrt" not in str(jax.make_jaxpr(without_fn)(*without_args))
 
 
 def test_ablation_verdict_says_what_the_goal_leaves_for_the_work_between_the_dots() -> None:
-    verdict = bench_roofline.ablation_verdict
-    # shipped 8 ms, without the norms 6 ms, the dots alone 5 ms, transcendentals 0.5 ms, goal 6.5
-    text = verdict(8e-3, 6e-3, 5e-3, 0.5e-3, 6.5e-3)
-    assert "leaves them 25% of the time they take now" in text
-    assert "leaves everything between them 1.5 ms (their transcendentals need 500 µs" in text
+    def verdict(shipped: float, without: float, alone: float, goal: float) -> str:
+        return bench_roofline.ablation_verdict(
+            shipped_s=shipped,
+            without_s=without,
+            alone_s=alone,
+            alone_best_s=alone - 0.5e-3,
+            transcendentals_s=0.5e-3,
+            between_s=2e-3,
+            goal_s=goal,
+        )
+
+    # shipped 8 ms, without the norms 6 ms, the dots alone 5 ms (+ 0.5 ms transc.), goal 6.5 ms
+    text = verdict(8e-3, 6e-3, 5e-3, 6.5e-3)
+    assert text.startswith(" What stands between is mostly the 2 ms of kernels between the dots")
+    assert "the goal leaves them 25% of the time they take now" in text
+    assert "leaves the rest of the pass 1.5 ms (its transcendentals need 500 µs" in text
     assert "against the 3 ms it takes now" in text
-    assert f"({bench_roofline.GOAL_MATMUL_FRACTION * 6.5 / 5:.1%})" in text
-    # the dots alone and the transcendentals at their ceiling over the goal: bound
-    text = verdict(8e-3, 6e-3, 5e-3, 0.5e-3, 5.2e-3)
+    assert f"({bench_roofline.GOAL_MATMUL_FRACTION * 6.5 / 5:.1%};" in text
+    # the dots alone and the transcendentals at their ceiling over the goal
+    text = verdict(8e-3, 6e-3, 5e-3, 5.2e-3)
+    assert "What stands between" not in text and "leaves them" not in text
     assert "no rewrite of them alone could meet the goal" in text
-    assert "5.5 ms, more than the goal's 5.2 ms" in text
-    assert "out of reach of any rewrite of what lies between the dots" in text
+    assert "that is 5.5 ms, more than the goal's 5.2 ms" in text
+    assert "(from the fastest repeat: 5 ms against 5.2 ms)" in text
+    # the norms deleted would fit, the dots alone with the transcendentals would not
+    text = verdict(8e-3, 5.1e-3, 5e-3, 5.2e-3)
+    assert "leaves them" not in text and "no rewrite of them alone" not in text
+    assert "no rewrite of the kernels between the dots could meet the goal" in text
+    # a noisy run with the ablation slower than the pass: no share of a negative time
+    assert "leaves them" not in verdict(6e-3, 6.2e-3, 5e-3, 6.5e-3)
+    assert verdict(6e-3, 5e-3, 4e-3, 6.5e-3) == ""  # the goal met
