@@ -867,7 +867,7 @@ def value_shapes_text(
             ],
         ),
         "",
-        *ablation_lines(value_cost["flops"], value_timing, profiles["ablations"], mm_peak),
+        *ablation_lines(value_cost["flops"] / mm_peak, value_timing, profiles["ablations"]),
     ]
     return {"bound": bound, "rest_s": in_rest, "lines": lines}
 
@@ -880,18 +880,19 @@ def ablation_verdict(
     alone_best_s: float,
     transcendentals_s: float,
     between_s: float,
-    goal_s: float,
+    at_ceiling_s: float,
 ) -> str:
     """The goal line's sentences on what stands between the value pass and its goal, from
     medians (s) as the goal is judged: the shipped pass, the pass without its LayerNorms and
     activations, its dots alone (and their fastest repeat); the pass's transcendentals at the
-    exp/sqrt ceiling, its profiled kernels between the dots, and the time the goal allows.
-    Empty when the pass meets the goal."""
+    exp/sqrt ceiling, its profiled kernels between the dots, and the shipped pass's FLOPs at
+    the matmul ceiling (``at_ceiling_s``). Empty when the pass meets the goal."""
+    goal_s = at_ceiling_s / GOAL_MATMUL_FRACTION
     if shipped_s <= goal_s:
         return ""
 
     def share(seconds: float) -> str:  # of the matmul ceiling, at the shipped pass's FLOPs
-        return f"{GOAL_MATMUL_FRACTION * goal_s / seconds:.1%}"
+        return f"{at_ceiling_s / seconds:.1%}"
 
     without = (
         f" With its LayerNorms and activations deleted, the pass would take {fmt_ms(without_s)} "
@@ -929,16 +930,17 @@ def ablation_verdict(
     )
 
 
-def ablation_lines(flops: float, shipped: Timing, ablations: dict, mm_peak: float) -> list[str]:
+def ablation_lines(at_ceiling_s: float, shipped: Timing, ablations: dict) -> list[str]:
     """The value pass as shipped and with less in it (``value_ablations``' timings), each as
-    the share of the matmul ceiling the shipped pass's ``flops`` would reach at its time."""
+    the share of the matmul ceiling the shipped pass would reach at its time (``at_ceiling_s``:
+    the shipped pass's FLOPs at the ceiling)."""
     rows = [
         [
             label,
             fmt_ms(timing.median),
             fmt_ms(timing.best),
-            f"{flops / timing.median / mm_peak:.1%}",
-            f"{flops / timing.best / mm_peak:.1%}",
+            f"{at_ceiling_s / timing.median:.1%}",
+            f"{at_ceiling_s / timing.best:.1%}",
             f"{timing.cores_used:.2f}",
         ]
         for label, timing in {"as `plan` runs it": shipped, **ablations}.items()
@@ -1278,7 +1280,7 @@ def render(
             alone_best_s=profiles["ablations"][ABLATION_DOTS_ALONE].best,
             transcendentals_s=value_c["transcendentals"] / tr_peak,
             between_s=shapes["rest_s"],
-            goal_s=value_goal_s,
+            at_ceiling_s=value_c["flops"] / mm_peak,
         ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
         f"{verdict(max(step_rate, step_rate_split) >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} "

@@ -215,7 +215,7 @@ def test_ablation_verdict_says_what_the_goal_leaves_for_the_work_between_the_dot
             alone_best_s=alone - 0.5e-3,
             transcendentals_s=0.5e-3,
             between_s=2e-3,
-            goal_s=goal,
+            at_ceiling_s=goal * bench_roofline.GOAL_MATMUL_FRACTION,
         )
 
     # shipped 8 ms, without the norms 6 ms, the dots alone 5 ms (+ 0.5 ms transc.), goal 6.5 ms
