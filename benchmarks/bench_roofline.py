@@ -21,7 +21,11 @@ the whole MPPI and RAY-TOLD plans and the cpu preset's train update) it reports:
     16 independent copies per timed call (side by side) and one per call (one at a time, as the
     pass's chain of dots runs them), the pass's bound at the latter rates, its kernel profile
     split into the kernels around its dots and the others, and the RAY-TOLD plan's floor: its
-    pieces, which wait on each other, at their strict bounds.
+    pieces, which wait on each other, at their strict bounds;
+  - the value pass with less in it (without its LayerNorms and activations; its dots alone),
+    and the pass, those two and the RAY-TOLD plan compiled with XLA:CPU's other kernel
+    libraries (XLA's own dots instead of YNNPACK's), to tell the model's matmul shapes from
+    the kernels that run them.
 
 Also the compile times of the jitted plans (MPPI, RAY-TOLD) and of the train step, and the
 RAY-TOLD plan's time to first result in fresh child processes without and with a warm
@@ -600,6 +604,37 @@ def value_ablations(
     }
 
 
+# XLA:CPU picks the kernel library of each compiled program from its options
+# (``jax.jit(f).lower(*args).compile(options)``): by default (pinned as shipped) YNNPACK runs
+# the dots and the row reductions. The value pass and the RAY-TOLD plan are also timed under
+# the other settings, to tell the model's matmul shapes from the kernels that run them.
+YNN_KINDS_OPTION = "xla_cpu_experimental_ynn_fusion_type"
+DEFAULT_LIBRARIES = "YNNPACK's dots and row reductions (XLA:CPU's default, shipped)"
+OTHER_LIBRARIES = {
+    "YNNPACK's row reductions, XLA's own dots": {YNN_KINDS_OPTION: "LIBRARY_FUSION_TYPE_REDUCE"},
+    "no YNNPACK: XLA's own dots and reductions": {YNN_KINDS_OPTION: ""},
+}
+LIBRARIES = "libraries"  # timer keys (LIBRARIES, setting, program)
+PASS_AS_SHIPPED = "as `plan` runs it"
+RAYTOLD_PLAN = "RAY-TOLD plan"
+
+
+def library_variants(
+    programs: dict[str, tuple[Callable, tuple]],
+) -> dict[tuple[str, str], tuple[Callable, bool]]:
+    """Each ``name -> (fn, args)`` compiled under each of ``OTHER_LIBRARIES``: ``(setting,
+    name) -> (compiled, same)``, ``same`` telling whether its results match the default
+    compile's bit for bit."""
+    out = {}
+    for name, (fn, args) in programs.items():
+        lowered = jax.jit(fn).lower(*args)
+        reference = lowered.compile()(*args)
+        for setting, options in OTHER_LIBRARIES.items():
+            compiled = lowered.compile(options)
+            out[setting, name] = (compiled, same_results(reference, compiled(*args)))
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # Ceilings
 
@@ -723,7 +758,8 @@ def main() -> None:
     step_name = next(n for n in raw if n.startswith("env step,"))
     env_step_fn, env_step_args = raw[step_name]
     profile_calls = 5 if quick else 20
-    value_fn, value_args = raw[next(n for n in raw if "fused value pass" in n)]
+    value_name = next(n for n in raw if "fused value pass" in n)
+    value_fn, value_args = raw[value_name]
     profiles = {
         "step": kernel_profile(env_step_fn, *env_step_args, calls=profile_calls),
         "value": kernel_profile(value_fn, *value_args, calls=profile_calls),
@@ -736,6 +772,14 @@ def main() -> None:
     jitted = {key: jax.jit(fn) for key, (fn, _) in programs.items()}
     for key, (_, args) in programs.items():
         timers[key] = lambda f=jitted[key], a=args: jax.block_until_ready(f(*a))
+    plan_name = next(n for n in raw if n.startswith(RAYTOLD_PLAN))
+    by_library = {PASS_AS_SHIPPED: raw[value_name], **ablations, RAYTOLD_PLAN: raw[plan_name]}
+    print("the value pass and the RAY-TOLD plan under other kernel libraries ...", flush=True)
+    variants = library_variants(by_library)
+    for (setting, name), (compiled, _) in variants.items():
+        timers[LIBRARIES, setting, name] = lambda f=compiled, a=by_library[name][1]: (
+            jax.block_until_ready(f(*a))
+        )
     for shape in value_dots:
         for form, timer in shape_timers(shape).items():
             timers[(shape, form)] = timer
@@ -758,6 +802,16 @@ def main() -> None:
         },
     }
     profiles["ablations"] = {name: timed.pop((ABLATIONS, name)) for name in ablations}
+    profiles["libraries"] = {
+        "default": {
+            PASS_AS_SHIPPED: timed[value_name],
+            **profiles["ablations"],
+            RAYTOLD_PLAN: timed[plan_name],
+        },
+        "timed": {key: timed.pop((LIBRARIES, *key)) for key in variants},
+        "same": {key: same for key, (_, same) in variants.items()},
+        "plan": plan_name,
+    }
 
     cache = None if quick else compile_cache_runs()
     peer, peer_source = pysf_rate()
@@ -868,6 +922,7 @@ def value_shapes_text(
         ),
         "",
         *ablation_lines(value_cost["flops"] / mm_peak, value_timing, profiles["ablations"]),
+        *library_lines(value_cost["flops"] / mm_peak, profiles["libraries"]),
     ]
     return {"bound": bound, "rest_s": in_rest, "lines": lines}
 
@@ -965,6 +1020,89 @@ def ablation_lines(at_ceiling_s: float, shipped: Timing, ablations: dict) -> lis
             rows,
         ),
     ]
+
+
+def library_lines(at_ceiling_s: float, libraries: dict) -> list[str]:
+    """The value pass (as shipped and with less in it) and the RAY-TOLD plan under each
+    kernel-library setting: the pass's rows as the share of the matmul ceiling the shipped pass
+    would reach at that time (``at_ceiling_s`` over its median / fastest repeat), the plan's as
+    its median time and the default's median over it. ``libraries``: the ``"default"`` timings
+    by program, the others' ``"timed"`` and ``"same"`` (bit-identical results) by ``(setting,
+    program)``, and the plan's full name as ``"plan"``."""
+    default, timed, same = libraries["default"], libraries["timed"], libraries["same"]
+    rows = []
+    for name, shipped in default.items():
+        row = [libraries["plan"] if name == RAYTOLD_PLAN else name]
+        for setting in (DEFAULT_LIBRARIES, *OTHER_LIBRARIES):
+            timing = shipped if setting == DEFAULT_LIBRARIES else timed[setting, name]
+            if name == RAYTOLD_PLAN:
+                cell = fmt_ms(timing.median)
+                if setting != DEFAULT_LIBRARIES:
+                    cell += f" ({shipped.median / timing.median:.2f}x)"
+            else:
+                cell = f"{at_ceiling_s / timing.median:.1%} / {at_ceiling_s / timing.best:.1%}"
+            if setting != DEFAULT_LIBRARIES:
+                cell += "; same floats" if same[setting, name] else "; floats move"
+            row.append(cell)
+        rows.append(row)
+    return [
+        "",
+        "The same programs compiled with XLA:CPU's other kernel libraries (the compile option "
+        f"`{YNN_KINDS_OPTION}`, which applies to a whole program: a plan is one), timed "
+        "round-robin with the rest. For the value pass, each cell is the share of the matmul "
+        "ceiling at the shipped pass's FLOPs, from the median / from the fastest repeat; for the "
+        "plan, its median time (the default's median over it). 'floats move': the results "
+        "differ from the default compile's:",
+        "",
+        markdown_table(["K = 256", DEFAULT_LIBRARIES, *OTHER_LIBRARIES], rows),
+    ]
+
+
+def library_verdict(*, shipped_s: float, at_ceiling_s: float, libraries: dict) -> str:
+    """The goal line's sentences on the value pass under the other kernel libraries (medians,
+    as the goal is judged; ``libraries`` as for ``library_lines``). Empty when the shipped pass
+    meets the goal."""
+    goal_s = at_ceiling_s / GOAL_MATMUL_FRACTION
+    if shipped_s <= goal_s:
+        return ""
+    timed, same = libraries["timed"], libraries["same"]
+    alone = {s: timed[s, ABLATION_DOTS_ALONE].median for s in OTHER_LIBRARIES}
+    whole = {s: timed[s, PASS_AS_SHIPPED].median for s in OTHER_LIBRARIES}
+    text = " Other kernels run the same dots at other rates: " + "; ".join(
+        f"under *{setting}* the dots alone take {fmt_ms(alone[setting])} "
+        f"({at_ceiling_s / alone[setting]:.1%}) and the whole pass {fmt_ms(whole[setting])} "
+        f"({at_ceiling_s / whole[setting]:.1%})"
+        for setting in OTHER_LIBRARIES
+    )
+    fastest_dots = min(alone, key=alone.get)
+    if alone[fastest_dots] <= goal_s:
+        text += (
+            ". So the model's matmul shapes do not bind the goal: XLA:CPU's own dots run them "
+            f"within it ({at_ceiling_s / alone[fastest_dots]:.1%} under *{fastest_dots}*), and "
+            "what stands between is the shipped kernels: YNNPACK's dots at these shapes and the "
+            "work between the dots."
+        )
+    else:
+        text += ". Even so, no kernel library runs the dots alone within the goal."
+    fastest = min(whole, key=whole.get)
+    plan = timed[fastest, RAYTOLD_PLAN].median
+    effect = (
+        f"the RAY-TOLD plan takes {fmt_ms(plan)} under it, "
+        f"{libraries['default'][RAYTOLD_PLAN].median / plan:.2f}x the default's speed, and its "
+        + (
+            "floats stay the same"
+            if same[fastest, RAYTOLD_PLAN]
+            else "floats move, so shipping it would remake every Table II row with a network"
+        )
+    )
+    if whole[fastest] <= goal_s:
+        return text + (
+            f" Under *{fastest}* the pass meets the goal; the option applies to the whole plan "
+            f"program, and {effect}."
+        )
+    return text + (
+        f" No setting brings the whole pass to the goal (the fastest is *{fastest}*; {effect})."
+    )
 
 
 def _median_first(runs: list[dict]) -> float:
@@ -1281,6 +1419,11 @@ def render(
             transcendentals_s=value_c["transcendentals"] / tr_peak,
             between_s=shapes["rest_s"],
             at_ceiling_s=value_c["flops"] / mm_peak,
+        )
+        + library_verdict(
+            shipped_s=value_t,
+            at_ceiling_s=value_c["flops"] / mm_peak,
+            libraries=profiles["libraries"],
         ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "
         f"{verdict(max(step_rate, step_rate_split) >= GOAL_STEP_RATE)} ({fmt_rate(step_rate)} "

@@ -238,3 +238,84 @@ def test_ablation_verdict_says_what_the_goal_leaves_for_the_work_between_the_dot
     # a noisy run with the ablation slower than the pass: no share of a negative time
     assert "leaves them" not in verdict(6e-3, 6.2e-3, 5e-3, 6.5e-3)
     assert verdict(6e-3, 5e-3, 4e-3, 6.5e-3) == ""  # the goal met
+
+
+def test_library_variants_compile_the_dots_without_ynnpack_and_compare_the_floats() -> None:
+    w = jax.random.normal(jax.random.PRNGKey(0), (64, 48))
+    x = jax.random.normal(jax.random.PRNGKey(1), (128, 64))
+    variants = bench_roofline.library_variants({"dot": (lambda a, b: a @ b, (x, w))})
+    assert set(variants) == {(setting, "dot") for setting in bench_roofline.OTHER_LIBRARIES}
+    default_text = jax.jit(lambda a, b: a @ b).lower(x, w).compile().as_text()
+    assert "ynn_fusion" in default_text  # the pinned default hands the dot to YNNPACK
+    for compiled, same in variants.values():
+        assert "ynn_fusion" not in compiled.as_text()  # the option reached the compiler
+        assert jnp.allclose(compiled(x, w), x @ w, rtol=1e-5, atol=1e-4)
+        assert isinstance(same, bool)
+    # a program with neither dots nor reductions compiles to the same kernels: its floats stay
+    exp_variants = bench_roofline.library_variants({"exp": (jnp.exp, (x,))})
+    assert all(same for _, same in exp_variants.values())
+
+
+def _libraries(alone: dict, whole: dict, plan: dict, same_plan: bool = False) -> dict:
+    """``library_lines``' input: the default's and each other setting's medians (s)."""
+    from common import Timing
+
+    br = bench_roofline
+    times = {br.ABLATION_DOTS_ALONE: alone, br.PASS_AS_SHIPPED: whole, br.RAYTOLD_PLAN: plan}
+    default = {name: Timing([t[br.DEFAULT_LIBRARIES]], [0.0]) for name, t in times.items()}
+    return {
+        "default": default,
+        "timed": {
+            (s, name): Timing([t[s]], [0.0])
+            for name, t in times.items()
+            for s in br.OTHER_LIBRARIES
+        },
+        "same": {
+            (s, name): name == br.RAYTOLD_PLAN and same_plan
+            for name in times
+            for s in br.OTHER_LIBRARIES
+        },
+        "plan": "RAY-TOLD plan (α = 0.2)",
+    }
+
+
+def test_library_lines_and_verdict_name_the_kernels_that_stand_between() -> None:
+    br = bench_roofline
+    reduce_only, no_ynn = br.OTHER_LIBRARIES
+    d = br.DEFAULT_LIBRARIES
+
+    def times(default: float, a: float, b: float) -> dict:
+        return {d: default, reduce_only: a, no_ynn: b}
+
+    # goal 6 ms (at the ceiling 3 ms); shipped 8 ms; XLA's own dots 4 / 4.5 ms
+    libs = _libraries(
+        times(5e-3, 4e-3, 4.5e-3), times(8e-3, 6.5e-3, 7e-3), times(20e-3, 16e-3, 25e-3)
+    )
+    table = "\n".join(br.library_lines(3e-3, libs))
+    assert (
+        "| RAY-TOLD plan (α = 0.2) | 20 ms | 16 ms (1.25x); floats move | "
+        "25 ms (0.80x); floats move |" in table
+    )
+    assert f"| {br.ABLATION_DOTS_ALONE} | 60.0% / 60.0% | 75.0% / 75.0%; floats move |" in table
+    text = br.library_verdict(shipped_s=8e-3, at_ceiling_s=3e-3, libraries=libs)
+    assert (
+        f"under *{reduce_only}* the dots alone take 4 ms (75.0%) and the whole pass 6.5 ms (46.2%)"
+        in text
+    )
+    assert "the model's matmul shapes do not bind the goal" in text
+    assert f"No setting brings the whole pass to the goal (the fastest is *{reduce_only}*" in text
+    assert "takes 16 ms under it, 1.25x the default's speed" in text
+    assert "floats move, so shipping it would remake every Table II row" in text
+    # the pass meets the goal under one setting, whose plan keeps its floats
+    libs = _libraries(
+        times(5e-3, 4e-3, 4.5e-3), times(8e-3, 6.5e-3, 5.5e-3), times(20e-3, 16e-3, 18e-3), True
+    )
+    text = br.library_verdict(shipped_s=8e-3, at_ceiling_s=3e-3, libraries=libs)
+    assert f"Under *{no_ynn}* the pass meets the goal" in text and "floats stay the same." in text
+    # no library runs the dots alone within the goal
+    libs = _libraries(
+        times(7e-3, 6.5e-3, 7e-3), times(9e-3, 8e-3, 8.5e-3), times(20e-3, 19e-3, 21e-3)
+    )
+    text = br.library_verdict(shipped_s=9e-3, at_ceiling_s=3e-3, libraries=libs)
+    assert "no kernel library runs the dots alone within the goal" in text
+    assert br.library_verdict(shipped_s=5e-3, at_ceiling_s=3e-3, libraries=libs) == ""
