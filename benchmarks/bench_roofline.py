@@ -334,8 +334,9 @@ SIDE_BY_SIDE, ONE_AT_A_TIME, CALL_OVERHEAD = "side by side", "one at a time", "c
 SHAPE_FORMS = (SIDE_BY_SIDE, ONE_AT_A_TIME, CALL_OVERHEAD)
 
 
-def shape_timers(shape: DotShape) -> dict[str, Callable[[], object]]:
-    """Three timed calls for one ``dot_general`` shape: the rate XLA:CPU's matmul reaches there.
+def shape_timers(shape: DotShape, options: dict | None = None) -> dict[str, Callable[[], object]]:
+    """Three timed calls for one ``dot_general`` shape: the rate XLA:CPU's matmul reaches there,
+    each program compiled with ``options`` (XLA:CPU compile options; None: the default).
 
     - ``SIDE_BY_SIDE``: ``DOTS_PER_CALL`` independent matmuls of ``shape`` in one program (each
       its own left operand, so XLA cannot merge them), dispatch spread over the copies. XLA:CPU
@@ -349,13 +350,20 @@ def shape_timers(shape: DotShape) -> dict[str, Callable[[], object]]:
     lhs = [jax.random.normal(k, shape.lhs, jnp.float32) for k in keys[1:]]
     rhs = jax.random.normal(keys[0], shape.rhs, jnp.float32)
     dims = shape.dimension_numbers
-    program = jax.jit(lambda w, *xs: [jax.lax.dot_general(x, w, dims) for x in xs])
-    kernels = matmul_kernels(program.lower(rhs, *lhs).compile().as_text())
+
+    def compiled(fn: Callable, *args: jax.Array) -> Callable:
+        lowered = jax.jit(fn).lower(*args)
+        return lowered.compile() if options is None else lowered.compile(options)
+
+    program = compiled(lambda w, *xs: [jax.lax.dot_general(x, w, dims) for x in xs], rhs, *lhs)
+    kernels = matmul_kernels(program.as_text())
     if len(kernels) != DOTS_PER_CALL:  # merged or split: the rate would not be one dot's
         raise RuntimeError(f"{shape.label()}: {len(kernels)} matmul kernels for {DOTS_PER_CALL}")
-    one = jax.jit(lambda w, x: jax.lax.dot_general(x, w, dims))
-    out = jax.eval_shape(one, rhs, lhs[0])
-    overhead = jax.jit(lambda w, x: jnp.full(out.shape, x.ravel()[0] + w.ravel()[0], out.dtype))
+    one = compiled(lambda w, x: jax.lax.dot_general(x, w, dims), rhs, lhs[0])
+    out = jax.eval_shape(lambda w, x: jax.lax.dot_general(x, w, dims), rhs, lhs[0])
+    overhead = compiled(
+        lambda w, x: jnp.full(out.shape, x.ravel()[0] + w.ravel()[0], out.dtype), rhs, lhs[0]
+    )
     return {
         SIDE_BY_SIDE: lambda: jax.block_until_ready(program(rhs, *lhs)),
         ONE_AT_A_TIME: lambda: jax.block_until_ready(one(rhs, lhs[0])),
@@ -615,6 +623,9 @@ OTHER_LIBRARIES = {
     "no YNNPACK: XLA's own dots and reductions": {YNN_KINDS_OPTION: ""},
 }
 LIBRARIES = "libraries"  # timer keys (LIBRARIES, setting, program)
+# A lone dot has no reduction: these two settings are every dot kernel XLA:CPU has.
+OWN_DOTS = "YNNPACK's row reductions, XLA's own dots"
+DOT_LIBRARIES = {"YNNPACK's (shipped)": None, "XLA's own": OTHER_LIBRARIES[OWN_DOTS]}
 PASS_AS_SHIPPED = "as `plan` runs it"
 RAYTOLD_PLAN = "RAY-TOLD plan"
 
@@ -781,8 +792,9 @@ def main() -> None:
             jax.block_until_ready(f(*a))
         )
     for shape in value_dots:
-        for form, timer in shape_timers(shape).items():
-            timers[(shape, form)] = timer
+        for library, options in DOT_LIBRARIES.items():
+            for form, timer in shape_timers(shape, options).items():
+                timers[shape, library, form] = timer
     split_same = {}
     mesh = data_mesh()
     if mesh.devices.size > 1:
@@ -797,7 +809,10 @@ def main() -> None:
     profiles["shapes"] = {
         "value": value_dots,
         "alone": {
-            shape: dot_seconds({form: timed.pop((shape, form)) for form in SHAPE_FORMS})
+            shape: {
+                library: dot_seconds({f: timed.pop((shape, library, f)) for f in SHAPE_FORMS})
+                for library in DOT_LIBRARIES
+            }
             for shape in value_dots
         },
     }
@@ -838,16 +853,30 @@ def bound_at_shapes(
     return dots_s, dots_s + rest_s + piece_cost["transcendentals"] / tr_peak
 
 
+def fastest_dots(by_library: dict) -> dict:
+    """Per shape, the ``dot_seconds`` of the dot library that ran it fastest one at a time
+    (``by_library``: shape -> library -> ``dot_seconds``)."""
+    return {
+        shape: min(times.values(), key=lambda t: t[ONE_AT_A_TIME])
+        for shape, times in by_library.items()
+    }
+
+
 def value_shapes_text(
     profiles: dict, value_cost: dict, value_timing: Timing, mm_peak: float, tr_peak: float
 ) -> dict:
     """The value pass against the matmul rate of its own shapes: its lower bound there and the
     lines and tables of the section's subsection on it."""
     shapes, kernels = profiles["shapes"], profiles["value"]
-    uses, alone = shapes["value"], shapes["alone"]
+    uses, by_library = shapes["value"], shapes["alone"]
+    shipped_library, own_library = DOT_LIBRARIES
+    shipped = {shape: times[shipped_library] for shape, times in by_library.items()}
+    own = {shape: times[own_library] for shape, times in by_library.items()}
+    fastest = fastest_dots(by_library)
     rows = []
     for shape, n in sorted(uses.items(), key=lambda item: -item[0].flops * item[1]):
-        side, one = alone[shape][SIDE_BY_SIDE], alone[shape][ONE_AT_A_TIME]
+        side, one = shipped[shape][SIDE_BY_SIDE], shipped[shape][ONE_AT_A_TIME]
+        own_one = own[shape][ONE_AT_A_TIME]
         rows.append(
             [
                 f"`{shape.label()}`",
@@ -858,12 +887,17 @@ def value_shapes_text(
                 fmt_ms(one),
                 _gflops(shape.flops / one),
                 f"{shape.flops / one / mm_peak:.0%}",
-                f"{alone[shape][CORES_BUSY]:.2f}",
+                f"{shipped[shape][CORES_BUSY]:.2f}",
+                fmt_ms(own_one),
+                f"{shape.flops / own_one / mm_peak:.0%}",
+                f"{own[shape][CORES_BUSY]:.2f}",
             ]
         )
     flops = value_cost["flops"]
-    dots_s, bound = bound_at_shapes(uses, alone, value_cost, mm_peak, tr_peak)
-    side_s = sum(n * alone[shape][SIDE_BY_SIDE] for shape, n in uses.items())
+    dots_s, bound = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak)
+    shipped_dots_s = sum(n * shipped[shape][ONE_AT_A_TIME] for shape, n in uses.items())
+    own_dots_s = sum(n * own[shape][ONE_AT_A_TIME] for shape, n in uses.items())
+    side_s = sum(n * shipped[shape][SIDE_BY_SIDE] for shape, n in uses.items())
     dot_kernels = [k for k in kernels if k.matmul]
     rest = [k for k in kernels if not k.matmul]
     in_dots, in_rest = sum(k.seconds for k in dot_kernels), sum(k.seconds for k in rest)
@@ -878,13 +912,17 @@ def value_shapes_text(
         f"{DOTS_PER_CALL} independent copies in one program (*side by side*: XLA:CPU runs "
         "independent kernels at once on its thread pool, so two can share the cores), and one "
         "per call less the time of a call that only writes an output of the same size (*one at "
-        "a time*, as the pass runs them, with the cores that call kept busy). One at a "
-        f"time the pass's dots take {fmt_ms(dots_s)} ({fmt_ms(side_s)} side by side): "
+        "a time*, as the pass runs them, with the cores that call kept busy); one at a time "
+        "also with XLA's own dot kernels instead of YNNPACK's (the compile option of the next "
+        f"table). One at a time the pass's dots take {fmt_ms(shipped_dots_s)} with YNNPACK's "
+        f"kernels, as shipped ({fmt_ms(side_s)} side by side), and {fmt_ms(own_dots_s)} with "
+        f"XLA's own. Each at the faster of the two, they take {fmt_ms(dots_s)}: "
         f"{_gflops(value_cost['dot_flops'] / dots_s)} GFLOP/s, "
         f"{value_cost['dot_flops'] / dots_s / mm_peak:.0%} of the matmul ceiling. With the rest "
         f"of its FLOPs at the matmul ceiling and its transcendentals at the exp/sqrt ceiling "
         f"({fmt_ms(bound - dots_s)}), the pass cannot run faster than **{fmt_ms(bound)}** "
-        f"at these shapes: at most {flops / bound / mm_peak:.0%} of the matmul ceiling.",
+        f"at these shapes, whichever kernels run them: at most {flops / bound / mm_peak:.0%} of "
+        "the matmul ceiling.",
         "",
         markdown_table(
             [
@@ -897,6 +935,9 @@ def value_shapes_text(
                 "one at a time: GFLOP/s",
                 "one at a time: of matmul ceiling",
                 "one at a time: cores busy",
+                "XLA's own dots, one at a time: time per dot",
+                "XLA's own dots: of matmul ceiling",
+                "XLA's own dots: cores busy",
             ],
             rows,
         ),
@@ -904,8 +945,8 @@ def value_shapes_text(
         f"In the compiled pass ({len(kernels)} kernels, profiled like the env step), the "
         f"{len(dot_kernels)} kernels built around its dots take {fmt_ms(in_dots)} per call "
         "(with the LayerNorm and activation work XLA fuses into them), against "
-        f"{fmt_ms(dots_s)} for the dots one at a time; the other {len(rest)} kernels take "
-        f"{fmt_ms(in_rest)}. The longest of those:",
+        f"{fmt_ms(shipped_dots_s)} for YNNPACK's dots one at a time; the other {len(rest)} "
+        f"kernels take {fmt_ms(in_rest)}. The longest of those:",
         "",
         markdown_table(
             ["kernel", "from", "op -> result", "time per call", "MB moved"],
@@ -1084,24 +1125,33 @@ def library_verdict(*, shipped_s: float, at_ceiling_s: float, libraries: dict) -
         )
     else:
         text += ". Even so, no kernel library runs the dots alone within the goal."
-    fastest = min(whole, key=whole.get)
-    plan = timed[fastest, RAYTOLD_PLAN].median
-    effect = (
-        f"the RAY-TOLD plan takes {fmt_ms(plan)} under it, "
-        f"{libraries['default'][RAYTOLD_PLAN].median / plan:.2f}x the default's speed, and its "
-        + (
-            "floats stay the same"
-            if same[fastest, RAYTOLD_PLAN]
-            else "floats move, so shipping it would remake every Table II row with a network"
+    default_plan_s = libraries["default"][RAYTOLD_PLAN].median
+
+    def with_plan(setting: str) -> str:
+        plan_s = timed[setting, RAYTOLD_PLAN].median
+        return (
+            f"*{setting}* (the RAY-TOLD plan {fmt_ms(plan_s)}, "
+            f"{default_plan_s / plan_s:.2f}x the default's speed)"
         )
-    )
-    if whole[fastest] <= goal_s:
+
+    meeting = [setting for setting in OTHER_LIBRARIES if whole[setting] <= goal_s]
+    if meeting:
+        text += " The pass meets the goal under " + " and under ".join(map(with_plan, meeting))
+    else:
+        meeting = [min(whole, key=whole.get)]
+        text += " No setting brings the whole pass to the goal; the fastest is " + with_plan(
+            meeting[0]
+        )
+    kept = [setting for setting in meeting if same[setting, RAYTOLD_PLAN]]
+    if not kept:
         return text + (
-            f" Under *{fastest}* the pass meets the goal; the option applies to the whole plan "
-            f"program, and {effect}."
+            ". The option applies to the whole plan program and moves RAY-TOLD's floats, so "
+            "shipping it would remake every Table II row with a network."
         )
     return text + (
-        f" No setting brings the whole pass to the goal (the fastest is *{fastest}*; {effect})."
+        ". The option applies to the whole plan program; RAY-TOLD's floats stay the same under "
+        + " and under ".join(f"*{setting}*" for setting in kept)
+        + "."
     )
 
 

@@ -51,6 +51,22 @@ def test_bound_at_shapes_adds_the_dots_one_at_a_time_and_the_rest_at_the_ceiling
     assert bound == pytest.approx(6e-6 + 1e3 / 1e9 + 50 / 1e8)
 
 
+def test_the_bound_takes_each_shape_at_its_fastest_dot_library() -> None:
+    br = bench_roofline
+    wide = br.DotShape((4, 8), (8, 2), (((1,), (0,)), ((), ())))
+    tall = br.DotShape((8, 4), (4, 2), (((1,), (0,)), ((), ())))
+    by_library = {  # YNNPACK's faster on the first shape, XLA's own on the second
+        wide: {"ynn": {br.ONE_AT_A_TIME: 1e-6}, "own": {br.ONE_AT_A_TIME: 3e-6}},
+        tall: {"ynn": {br.ONE_AT_A_TIME: 5e-6}, "own": {br.ONE_AT_A_TIME: 2e-6}},
+    }
+    fastest = br.fastest_dots(by_library)
+    assert fastest == {wide: by_library[wide]["ynn"], tall: by_library[tall]["own"]}
+    piece = {"flops": 2 * wide.flops + tall.flops, "dot_flops": 0.0, "transcendentals": 0}
+    piece["dot_flops"] = piece["flops"]
+    dots_s, _ = br.bound_at_shapes({wide: 2, tall: 1}, fastest, piece, mm_peak=1e9, tr_peak=1e8)
+    assert dots_s == pytest.approx(2 * 1e-6 + 2e-6)
+
+
 def test_dot_seconds_subtracts_the_call_overhead_and_falls_back_only_below_zero() -> None:
     from common import Timing
 
@@ -80,6 +96,11 @@ def test_shape_timers_time_the_shape_and_an_overhead_call_of_its_output_size() -
     side, one, overhead = (timers[form]() for form in br.SHAPE_FORMS)
     assert len(side) == br.DOTS_PER_CALL and side[0].shape == (3, 16, 4)
     assert one.shape == overhead.shape == (3, 16, 4)
+    # the same shape with XLA's own dot kernels: still one kernel per dot, the same product
+    own = br.shape_timers(shape, br.DOT_LIBRARIES["XLA's own"])
+    assert set(own) == set(br.SHAPE_FORMS)
+    assert jnp.allclose(own[br.ONE_AT_A_TIME](), one, rtol=1e-5, atol=1e-5)
+    assert len(own[br.SIDE_BY_SIDE]()) == br.DOTS_PER_CALL
 
 
 def test_matmul_kernels_finds_the_fusion_around_a_dot() -> None:
@@ -256,7 +277,7 @@ def test_library_variants_compile_the_dots_without_ynnpack_and_compare_the_float
     assert all(same for _, same in exp_variants.values())
 
 
-def _libraries(alone: dict, whole: dict, plan: dict, same_plan: bool = False) -> dict:
+def _libraries(alone: dict, whole: dict, plan: dict) -> dict:
     """``library_lines``' input: the default's and each other setting's medians (s)."""
     from common import Timing
 
@@ -270,11 +291,7 @@ def _libraries(alone: dict, whole: dict, plan: dict, same_plan: bool = False) ->
             for name, t in times.items()
             for s in br.OTHER_LIBRARIES
         },
-        "same": {
-            (s, name): name == br.RAYTOLD_PLAN and same_plan
-            for name in times
-            for s in br.OTHER_LIBRARIES
-        },
+        "same": {(s, name): False for name in times for s in br.OTHER_LIBRARIES},
         "plan": "RAY-TOLD plan (α = 0.2)",
     }
 
@@ -303,15 +320,20 @@ def test_library_lines_and_verdict_name_the_kernels_that_stand_between() -> None
         in text
     )
     assert "the model's matmul shapes do not bind the goal" in text
-    assert f"No setting brings the whole pass to the goal (the fastest is *{reduce_only}*" in text
-    assert "takes 16 ms under it, 1.25x the default's speed" in text
-    assert "floats move, so shipping it would remake every Table II row" in text
-    # the pass meets the goal under one setting, whose plan keeps its floats
+    assert "No setting brings the whole pass to the goal; the fastest is " in text
+    assert f"*{reduce_only}* (the RAY-TOLD plan 16 ms, 1.25x the default's speed)." in text
+    assert "moves RAY-TOLD's floats, so shipping it would remake every Table II row" in text
+    # the pass meets the goal under both settings; under one the plan keeps its floats
     libs = _libraries(
-        times(5e-3, 4e-3, 4.5e-3), times(8e-3, 6.5e-3, 5.5e-3), times(20e-3, 16e-3, 18e-3), True
+        times(5e-3, 4e-3, 4.5e-3), times(8e-3, 5.9e-3, 5.5e-3), times(20e-3, 16e-3, 25e-3)
     )
+    libs["same"][no_ynn, br.RAYTOLD_PLAN] = True
     text = br.library_verdict(shipped_s=8e-3, at_ceiling_s=3e-3, libraries=libs)
-    assert f"Under *{no_ynn}* the pass meets the goal" in text and "floats stay the same." in text
+    assert (
+        f"The pass meets the goal under *{reduce_only}* (the RAY-TOLD plan 16 ms, 1.25x the "
+        f"default's speed) and under *{no_ynn}* (the RAY-TOLD plan 25 ms, 0.80x" in text
+    )
+    assert text.endswith(f"RAY-TOLD's floats stay the same under *{no_ynn}*.")
     # no library runs the dots alone within the goal
     libs = _libraries(
         times(7e-3, 6.5e-3, 7e-3), times(9e-3, 8e-3, 8.5e-3), times(20e-3, 19e-3, 21e-3)
