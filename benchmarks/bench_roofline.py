@@ -921,8 +921,8 @@ def value_shapes_text(
         f"{value_cost['dot_flops'] / dots_s / mm_peak:.0%} of the matmul ceiling. With the rest "
         f"of its FLOPs at the matmul ceiling and its transcendentals at the exp/sqrt ceiling "
         f"({fmt_ms(bound - dots_s)}), the pass cannot run faster than **{fmt_ms(bound)}** "
-        f"at these shapes, whichever kernels run them: at most {flops / bound / mm_peak:.0%} of "
-        "the matmul ceiling.",
+        f"at these shapes with either library's dot kernels: at most "
+        f"{flops / bound / mm_peak:.0%} of the matmul ceiling.",
         "",
         markdown_table(
             [
