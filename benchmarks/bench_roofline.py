@@ -329,6 +329,23 @@ def kernel_profile(fn: Callable, *args: object, calls: int = 20) -> list[KernelU
     return sorted(kernels, key=lambda k: (-k.seconds, -k.bytes_moved))
 
 
+# XLA:CPU picks the kernel library of each compiled program from its compile options
+# (``jax.jit(f).lower(*args).compile(options)``). jaxlib's default, which the pin leaves alone,
+# hands the dots and the row reductions to YNNPACK. The value pass, its dot shapes and the
+# RAY-TOLD plan are also timed under the other settings, to tell the model's matmul shapes
+# from the kernels that run them.
+YNN_KINDS_OPTION = "xla_cpu_experimental_ynn_fusion_type"
+DEFAULT_LIBRARIES = "YNNPACK's dots and row reductions (XLA:CPU's default, shipped)"
+OWN_DOTS = "YNNPACK's row reductions, XLA's own dots"
+NO_YNNPACK = "no YNNPACK: XLA's own dots and reductions"
+OTHER_LIBRARIES = {
+    OWN_DOTS: {YNN_KINDS_OPTION: "LIBRARY_FUSION_TYPE_REDUCE"},
+    NO_YNNPACK: {YNN_KINDS_OPTION: ""},
+}
+# A lone dot has no reduction, so these two settings give every dot kernel XLA:CPU has.
+SHIPPED_DOTS, OWN_DOT_KERNELS = "YNNPACK's (shipped)", "XLA's own"
+DOT_LIBRARIES = {SHIPPED_DOTS: None, OWN_DOT_KERNELS: OTHER_LIBRARIES[OWN_DOTS]}
+
 DOTS_PER_CALL = 16  # independent copies of one matmul shape per timed call
 SIDE_BY_SIDE, ONE_AT_A_TIME, CALL_OVERHEAD = "side by side", "one at a time", "call overhead"
 SHAPE_FORMS = (SIDE_BY_SIDE, ONE_AT_A_TIME, CALL_OVERHEAD)
@@ -352,8 +369,7 @@ def shape_timers(shape: DotShape, options: dict | None = None) -> dict[str, Call
     dims = shape.dimension_numbers
 
     def compiled(fn: Callable, *args: jax.Array) -> Callable:
-        lowered = jax.jit(fn).lower(*args)
-        return lowered.compile() if options is None else lowered.compile(options)
+        return jax.jit(fn).lower(*args).compile(options)
 
     program = compiled(lambda w, *xs: [jax.lax.dot_general(x, w, dims) for x in xs], rhs, *lhs)
     kernels = matmul_kernels(program.as_text())
@@ -612,20 +628,7 @@ def value_ablations(
     }
 
 
-# XLA:CPU picks the kernel library of each compiled program from its options
-# (``jax.jit(f).lower(*args).compile(options)``): by default (pinned as shipped) YNNPACK runs
-# the dots and the row reductions. The value pass and the RAY-TOLD plan are also timed under
-# the other settings, to tell the model's matmul shapes from the kernels that run them.
-YNN_KINDS_OPTION = "xla_cpu_experimental_ynn_fusion_type"
-DEFAULT_LIBRARIES = "YNNPACK's dots and row reductions (XLA:CPU's default, shipped)"
-OTHER_LIBRARIES = {
-    "YNNPACK's row reductions, XLA's own dots": {YNN_KINDS_OPTION: "LIBRARY_FUSION_TYPE_REDUCE"},
-    "no YNNPACK: XLA's own dots and reductions": {YNN_KINDS_OPTION: ""},
-}
 LIBRARIES = "libraries"  # timer keys (LIBRARIES, setting, program)
-# A lone dot has no reduction: these two settings are every dot kernel XLA:CPU has.
-OWN_DOTS = "YNNPACK's row reductions, XLA's own dots"
-DOT_LIBRARIES = {"YNNPACK's (shipped)": None, "XLA's own": OTHER_LIBRARIES[OWN_DOTS]}
 PASS_AS_SHIPPED = "as `plan` runs it"
 RAYTOLD_PLAN = "RAY-TOLD plan"
 
@@ -794,7 +797,8 @@ def main() -> None:
     for shape in value_dots:
         for library, options in DOT_LIBRARIES.items():
             for form, timer in shape_timers(shape, options).items():
-                timers[shape, library, form] = timer
+                if form != CALL_OVERHEAD or library == SHIPPED_DOTS:  # it holds no dot
+                    timers[shape, library, form] = timer
     split_same = {}
     mesh = data_mesh()
     if mesh.devices.size > 1:
@@ -810,12 +814,19 @@ def main() -> None:
         "value": value_dots,
         "alone": {
             shape: {
-                library: dot_seconds({f: timed.pop((shape, library, f)) for f in SHAPE_FORMS})
+                library: dot_seconds(
+                    {
+                        form: timed[shape, SHIPPED_DOTS if form == CALL_OVERHEAD else library, form]
+                        for form in SHAPE_FORMS
+                    }
+                )
                 for library in DOT_LIBRARIES
             }
             for shape in value_dots
         },
     }
+    for key in [k for k in timed if isinstance(k, tuple) and k[0] in value_dots]:
+        del timed[key]
     profiles["ablations"] = {name: timed.pop((ABLATIONS, name)) for name in ablations}
     profiles["libraries"] = {
         "default": {
@@ -843,12 +854,18 @@ def main() -> None:
 
 
 def bound_at_shapes(
-    uses: Counter, alone: dict, piece_cost: dict, mm_peak: float, tr_peak: float
+    uses: Counter,
+    alone: dict,
+    piece_cost: dict,
+    mm_peak: float,
+    tr_peak: float,
+    chained_s: float = math.inf,
 ) -> tuple[float, float]:
-    """(its dots' time, its lower bound) for a piece whose ``dot_general``s run one at a time
-    at the rates timed for their shapes (``alone``: ``dot_seconds`` per shape), the rest of its
-    FLOPs at the matmul ceiling and its transcendentals at the exp/sqrt ceiling."""
-    dots_s = sum(n * alone[shape][ONE_AT_A_TIME] for shape, n in uses.items())
+    """(its dots' time, its lower bound), in seconds, for a piece whose ``dot_general``s run one
+    at a time at the rates timed for their shapes (``alone``: ``dot_seconds`` per shape), or in
+    ``chained_s`` where the chain of them was timed faster than that sum; the rest of its FLOPs
+    at the matmul ceiling and its transcendentals at the exp/sqrt ceiling."""
+    dots_s = min(sum(n * alone[shape][ONE_AT_A_TIME] for shape, n in uses.items()), chained_s)
     rest_s = (piece_cost["flops"] - piece_cost["dot_flops"]) / mm_peak
     return dots_s, dots_s + rest_s + piece_cost["transcendentals"] / tr_peak
 
@@ -894,7 +911,16 @@ def value_shapes_text(
             ]
         )
     flops = value_cost["flops"]
-    dots_s, bound = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak)
+    # XLA's own dots run faster chained than one at a time, so the chain's fastest repeat
+    # (the dots alone with their biases, under any library) also caps the dots' time.
+    chains = [profiles["ablations"][ABLATION_DOTS_ALONE]] + [
+        timing
+        for (_, name), timing in profiles["libraries"]["timed"].items()
+        if name == ABLATION_DOTS_ALONE
+    ]
+    chained_s = min(timing.best for timing in chains)
+    shapes_s, _ = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak)
+    dots_s, bound = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak, chained_s)
     shipped_dots_s = sum(n * shipped[shape][ONE_AT_A_TIME] for shape, n in uses.items())
     own_dots_s = sum(n * own[shape][ONE_AT_A_TIME] for shape, n in uses.items())
     side_s = sum(n * shipped[shape][SIDE_BY_SIDE] for shape, n in uses.items())
@@ -913,15 +939,17 @@ def value_shapes_text(
         "independent kernels at once on its thread pool, so two can share the cores), and one "
         "per call less the time of a call that only writes an output of the same size (*one at "
         "a time*, as the pass runs them, with the cores that call kept busy); one at a time "
-        "also with XLA's own dot kernels instead of YNNPACK's (the compile option of the next "
-        f"table). One at a time the pass's dots take {fmt_ms(shipped_dots_s)} with YNNPACK's "
-        f"kernels, as shipped ({fmt_ms(side_s)} side by side), and {fmt_ms(own_dots_s)} with "
-        f"XLA's own. Each at the faster of the two, they take {fmt_ms(dots_s)}: "
-        f"{_gflops(value_cost['dot_flops'] / dots_s)} GFLOP/s, "
+        "also with XLA's own dot kernels instead of YNNPACK's (the compile option of the "
+        "kernel-library table below). One at a time the pass's dots take "
+        f"{fmt_ms(shipped_dots_s)} with YNNPACK's kernels, as shipped ({fmt_ms(side_s)} side "
+        f"by side), and {fmt_ms(own_dots_s)} with XLA's own; each at the faster of the two, "
+        f"{fmt_ms(shapes_s)}. Chained as in the pass, with their biases (the tables below), "
+        f"their fastest repeat under any library took {fmt_ms(chained_s)}. The faster of "
+        f"these, {fmt_ms(dots_s)}, is {_gflops(value_cost['dot_flops'] / dots_s)} GFLOP/s, "
         f"{value_cost['dot_flops'] / dots_s / mm_peak:.0%} of the matmul ceiling. With the rest "
         f"of its FLOPs at the matmul ceiling and its transcendentals at the exp/sqrt ceiling "
         f"({fmt_ms(bound - dots_s)}), the pass cannot run faster than **{fmt_ms(bound)}** "
-        f"at these shapes with either library's dot kernels: at most "
+        f"at the rates this run measured for its dots: at most "
         f"{flops / bound / mm_peak:.0%} of the matmul ceiling.",
         "",
         markdown_table(
@@ -1092,17 +1120,22 @@ def library_lines(at_ceiling_s: float, libraries: dict) -> list[str]:
         f"`{YNN_KINDS_OPTION}`, which applies to a whole program: a plan is one), timed "
         "round-robin with the rest. For the value pass, each cell is the share of the matmul "
         "ceiling at the shipped pass's FLOPs, from the median / from the fastest repeat; for the "
-        "plan, its median time (the default's median over it). 'floats move': the results "
-        "differ from the default compile's:",
+        "plan, its median time (the default's median over it). 'floats move': its results "
+        "differ from the shipped compile's in some bits, so its episodes would not match the "
+        "committed rows:",
         "",
         markdown_table(["K = 256", DEFAULT_LIBRARIES, *OTHER_LIBRARIES], rows),
     ]
 
 
-def library_verdict(*, shipped_s: float, at_ceiling_s: float, libraries: dict) -> str:
-    """The goal line's sentences on the value pass under the other kernel libraries (medians,
-    as the goal is judged; ``libraries`` as for ``library_lines``). Empty when the shipped pass
-    meets the goal."""
+def library_verdict(
+    *, shipped_s: float, at_ceiling_s: float, transcendentals_s: float, libraries: dict
+) -> str:
+    """The goal line's sentences on the value pass under the other kernel libraries, from
+    medians (s) as the goal is judged: the shipped pass (``shipped_s``), the shipped pass's
+    FLOPs at the matmul ceiling (``at_ceiling_s``) and its transcendentals at the exp/sqrt
+    ceiling (``transcendentals_s``); ``libraries`` as for ``library_lines``. Empty when the
+    shipped pass meets the goal."""
     goal_s = at_ceiling_s / GOAL_MATMUL_FRACTION
     if shipped_s <= goal_s:
         return ""
@@ -1115,16 +1148,21 @@ def library_verdict(*, shipped_s: float, at_ceiling_s: float, libraries: dict) -
         f"({at_ceiling_s / whole[setting]:.1%})"
         for setting in OTHER_LIBRARIES
     )
-    fastest_dots = min(alone, key=alone.get)
-    if alone[fastest_dots] <= goal_s:
+    quickest = min(alone, key=alone.get)
+    if alone[quickest] + transcendentals_s <= goal_s:
         text += (
-            ". So the model's matmul shapes do not bind the goal: XLA:CPU's own dots run them "
-            f"within it ({at_ceiling_s / alone[fastest_dots]:.1%} under *{fastest_dots}*), and "
-            "what stands between is the shipped kernels: YNNPACK's dots at these shapes and the "
-            "work between the dots."
+            ". So the model's matmul shapes do not bind the goal: under "
+            f"*{quickest}* the dots alone and the pass's transcendentals at their ceiling "
+            f"take {fmt_ms(alone[quickest] + transcendentals_s)}, within the goal's "
+            f"{fmt_ms(goal_s)}. What stands between the pass and its goal is its kernels: "
+            "YNNPACK's dots as the pass chains them (one at a time they are faster on most "
+            "shapes: the shape table above), and the work between the dots."
         )
     else:
-        text += ". Even so, no kernel library runs the dots alone within the goal."
+        text += (
+            ". Under no kernel library do the dots alone and the pass's transcendentals at "
+            f"their ceiling ({fmt_ms(transcendentals_s)}) fit in the goal's {fmt_ms(goal_s)}."
+        )
     default_plan_s = libraries["default"][RAYTOLD_PLAN].median
 
     def with_plan(setting: str) -> str:
@@ -1145,8 +1183,9 @@ def library_verdict(*, shipped_s: float, at_ceiling_s: float, libraries: dict) -
     kept = [setting for setting in meeting if same[setting, RAYTOLD_PLAN]]
     if not kept:
         return text + (
-            ". The option applies to the whole plan program and moves RAY-TOLD's floats, so "
-            "shipping it would remake every Table II row with a network."
+            ". The option applies to the whole plan program and moves RAY-TOLD's floats: its "
+            "plans would no longer match the committed Table II rows with a network, which "
+            "would all be remade."
         )
     return text + (
         ". The option applies to the whole plan program; RAY-TOLD's floats stay the same under "
@@ -1473,6 +1512,7 @@ def render(
         + library_verdict(
             shipped_s=value_t,
             at_ceiling_s=value_c["flops"] / mm_peak,
+            transcendentals_s=value_c["transcendentals"] / tr_peak,
             libraries=profiles["libraries"],
         ),
         f"- 256-env step ≥ {fmt_rate(GOAL_STEP_RATE)} env-steps/s: "

@@ -65,6 +65,15 @@ def test_the_bound_takes_each_shape_at_its_fastest_dot_library() -> None:
     piece["dot_flops"] = piece["flops"]
     dots_s, _ = br.bound_at_shapes({wide: 2, tall: 1}, fastest, piece, mm_peak=1e9, tr_peak=1e8)
     assert dots_s == pytest.approx(2 * 1e-6 + 2e-6)
+    # a chain of them timed faster than their sum one at a time caps the dots' time
+    dots_s, bound = br.bound_at_shapes(
+        {wide: 2, tall: 1}, fastest, piece, mm_peak=1e9, tr_peak=1e8, chained_s=3e-6
+    )
+    assert dots_s == bound == pytest.approx(3e-6)
+    slower_chain = dict(mm_peak=1e9, tr_peak=1e8, chained_s=9e-6)  # the sum stands
+    assert br.bound_at_shapes({wide: 2, tall: 1}, fastest, piece, **slower_chain)[0] == (
+        pytest.approx(4e-6)
+    )
 
 
 def test_dot_seconds_subtracts_the_call_overhead_and_falls_back_only_below_zero() -> None:
@@ -262,19 +271,27 @@ def test_ablation_verdict_says_what_the_goal_leaves_for_the_work_between_the_dot
 
 
 def test_library_variants_compile_the_dots_without_ynnpack_and_compare_the_floats() -> None:
-    w = jax.random.normal(jax.random.PRNGKey(0), (64, 48))
-    x = jax.random.normal(jax.random.PRNGKey(1), (128, 64))
+    w = jax.random.normal(jax.random.PRNGKey(0), (512, 48))
+    x = jax.random.normal(jax.random.PRNGKey(1), (128, 512))
     variants = bench_roofline.library_variants({"dot": (lambda a, b: a @ b, (x, w))})
     assert set(variants) == {(setting, "dot") for setting in bench_roofline.OTHER_LIBRARIES}
     default_text = jax.jit(lambda a, b: a @ b).lower(x, w).compile().as_text()
     assert "ynn_fusion" in default_text  # the pinned default hands the dot to YNNPACK
     for compiled, same in variants.values():
         assert "ynn_fusion" not in compiled.as_text()  # the option reached the compiler
-        assert jnp.allclose(compiled(x, w), x @ w, rtol=1e-5, atol=1e-4)
-        assert isinstance(same, bool)
+        assert jnp.allclose(compiled(x, w), x @ w, rtol=1e-5, atol=1e-3)
+        # another kernel sums 512 products in another order: some of 6 144 outputs round apart
+        assert same is False
     # a program with neither dots nor reductions compiles to the same kernels: its floats stay
     exp_variants = bench_roofline.library_variants({"exp": (jnp.exp, (x,))})
-    assert all(same for _, same in exp_variants.values())
+    assert all(same is True for _, same in exp_variants.values())
+
+
+def test_shape_timers_hand_their_options_to_the_compiler() -> None:
+    br = bench_roofline
+    shape = br.DotShape((4, 8), (8, 2), (((1,), (0,)), ((), ())))
+    with pytest.raises(Exception, match="not a valid enum value"):
+        br.shape_timers(shape, {br.YNN_KINDS_OPTION: "LIBRARY_FUSION_TYPE_NONSENSE"})
 
 
 def _libraries(alone: dict, whole: dict, plan: dict) -> dict:
@@ -304,40 +321,62 @@ def test_library_lines_and_verdict_name_the_kernels_that_stand_between() -> None
     def times(default: float, a: float, b: float) -> dict:
         return {d: default, reduce_only: a, no_ynn: b}
 
-    # goal 6 ms (at the ceiling 3 ms); shipped 8 ms; XLA's own dots 4 / 4.5 ms
+    def verdict(shipped: float, libs: dict) -> str:  # goal 6 ms; transcendentals 0.5 ms
+        return br.library_verdict(
+            shipped_s=shipped, at_ceiling_s=3e-3, transcendentals_s=0.5e-3, libraries=libs
+        )
+
+    # shipped 8 ms; XLA's own dots 4 / 4.5 ms; no whole pass within the goal
     libs = _libraries(
         times(5e-3, 4e-3, 4.5e-3), times(8e-3, 6.5e-3, 7e-3), times(20e-3, 16e-3, 25e-3)
     )
+    libs["same"][no_ynn, br.PASS_AS_SHIPPED] = True
     table = "\n".join(br.library_lines(3e-3, libs))
     assert (
         "| RAY-TOLD plan (α = 0.2) | 20 ms | 16 ms (1.25x); floats move | "
         "25 ms (0.80x); floats move |" in table
     )
     assert f"| {br.ABLATION_DOTS_ALONE} | 60.0% / 60.0% | 75.0% / 75.0%; floats move |" in table
-    text = br.library_verdict(shipped_s=8e-3, at_ceiling_s=3e-3, libraries=libs)
+    assert "| 46.2% / 46.2%; floats move | 42.9% / 42.9%; same floats |" in table
+    text = verdict(8e-3, libs)
     assert (
         f"under *{reduce_only}* the dots alone take 4 ms (75.0%) and the whole pass 6.5 ms (46.2%)"
         in text
     )
     assert "the model's matmul shapes do not bind the goal" in text
+    assert "the pass's transcendentals at their ceiling take 4.5 ms, within the goal's 6 ms" in text
     assert "No setting brings the whole pass to the goal; the fastest is " in text
     assert f"*{reduce_only}* (the RAY-TOLD plan 16 ms, 1.25x the default's speed)." in text
-    assert "moves RAY-TOLD's floats, so shipping it would remake every Table II row" in text
+    assert "moves RAY-TOLD's floats: its plans would no longer match" in text
+    # no setting meets the goal, and the fastest keeps the plan's floats
+    libs["same"][reduce_only, br.RAYTOLD_PLAN] = True
+    assert verdict(8e-3, libs).endswith(f"RAY-TOLD's floats stay the same under *{reduce_only}*.")
     # the pass meets the goal under both settings; under one the plan keeps its floats
     libs = _libraries(
         times(5e-3, 4e-3, 4.5e-3), times(8e-3, 5.9e-3, 5.5e-3), times(20e-3, 16e-3, 25e-3)
     )
     libs["same"][no_ynn, br.RAYTOLD_PLAN] = True
-    text = br.library_verdict(shipped_s=8e-3, at_ceiling_s=3e-3, libraries=libs)
+    text = verdict(8e-3, libs)
     assert (
         f"The pass meets the goal under *{reduce_only}* (the RAY-TOLD plan 16 ms, 1.25x the "
         f"default's speed) and under *{no_ynn}* (the RAY-TOLD plan 25 ms, 0.80x" in text
     )
     assert text.endswith(f"RAY-TOLD's floats stay the same under *{no_ynn}*.")
-    # no library runs the dots alone within the goal
+    # ... and under one setting, with the plan's floats moving
+    libs["same"][no_ynn, br.RAYTOLD_PLAN] = False
+    libs["timed"][no_ynn, br.PASS_AS_SHIPPED].seconds[:] = [6.5e-3]
+    text = verdict(8e-3, libs)
+    assert f"The pass meets the goal under *{reduce_only}* (the RAY-TOLD plan 16 ms" in text
+    assert f"and under *{no_ynn}*" not in text and "which would all be remade." in text
+    # the dots alone fit, but not with the transcendentals: the same test as ablation_verdict's
     libs = _libraries(
-        times(7e-3, 6.5e-3, 7e-3), times(9e-3, 8e-3, 8.5e-3), times(20e-3, 19e-3, 21e-3)
+        times(7e-3, 5.7e-3, 7e-3), times(9e-3, 8e-3, 8.5e-3), times(20e-3, 19e-3, 21e-3)
     )
-    text = br.library_verdict(shipped_s=9e-3, at_ceiling_s=3e-3, libraries=libs)
-    assert "no kernel library runs the dots alone within the goal" in text
-    assert br.library_verdict(shipped_s=5e-3, at_ceiling_s=3e-3, libraries=libs) == ""
+    text = verdict(9e-3, libs)
+    assert "do not bind" not in text
+    assert "Under no kernel library do the dots alone and the pass's transcendentals" in text
+    # a noisy run: the dots alone miss the goal, yet a whole pass meets it; both are said
+    libs["timed"][reduce_only, br.PASS_AS_SHIPPED].seconds[:] = [5.8e-3]
+    text = verdict(9e-3, libs)
+    assert "Under no kernel library" in text and "The pass meets the goal under" in text
+    assert verdict(5e-3, libs) == ""  # the shipped pass meets the goal
