@@ -1181,14 +1181,15 @@ def library_verdict(
             meeting[0]
         )
     kept = [setting for setting in meeting if same[setting, RAYTOLD_PLAN]]
+    option = "The option applies" if len(meeting) == 1 else "Either option applies"
     if not kept:
         return text + (
-            ". The option applies to the whole plan program and moves RAY-TOLD's floats: its "
-            "plans would no longer match the committed Table II rows with a network, which "
-            "would all be remade."
+            f". {option} to the whole plan program and moves RAY-TOLD's floats: its plans "
+            "would no longer match the committed Table II rows with a network, which would all "
+            "be remade."
         )
     return text + (
-        ". The option applies to the whole plan program; RAY-TOLD's floats stay the same under "
+        f". {option} to the whole plan program; RAY-TOLD's floats stay the same under "
         + " and under ".join(f"*{setting}*" for setting in kept)
         + "."
     )

@@ -362,12 +362,14 @@ def test_library_lines_and_verdict_name_the_kernels_that_stand_between() -> None
         f"default's speed) and under *{no_ynn}* (the RAY-TOLD plan 25 ms, 0.80x" in text
     )
     assert text.endswith(f"RAY-TOLD's floats stay the same under *{no_ynn}*.")
+    assert ". Either option applies to the whole plan program;" in text
     # ... and under one setting, with the plan's floats moving
     libs["same"][no_ynn, br.RAYTOLD_PLAN] = False
     libs["timed"][no_ynn, br.PASS_AS_SHIPPED].seconds[:] = [6.5e-3]
     text = verdict(8e-3, libs)
     assert f"The pass meets the goal under *{reduce_only}* (the RAY-TOLD plan 16 ms" in text
     assert f"and under *{no_ynn}*" not in text and "which would all be remade." in text
+    assert ". The option applies to the whole plan program and moves" in text
     # the dots alone fit, but not with the transcendentals: the same test as ablation_verdict's
     libs = _libraries(
         times(7e-3, 5.7e-3, 7e-3), times(9e-3, 8e-3, 8.5e-3), times(20e-3, 19e-3, 21e-3)
