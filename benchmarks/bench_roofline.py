@@ -870,6 +870,18 @@ def bound_at_shapes(
     return dots_s, dots_s + rest_s + piece_cost["transcendentals"] / tr_peak
 
 
+def chained_dots_seconds(profiles: dict) -> float:
+    """The fastest repeat (s) of the value pass's dots alone, chained as in the pass, under any
+    kernel library (``profiles``' ``"ablations"`` and ``"libraries"`` timings). XLA's own dots
+    run faster chained than one at a time, so this also caps the bound's dot term."""
+    chains = [profiles["ablations"][ABLATION_DOTS_ALONE]] + [
+        timing
+        for (_, name), timing in profiles["libraries"]["timed"].items()
+        if name == ABLATION_DOTS_ALONE
+    ]
+    return min(timing.best for timing in chains)
+
+
 def fastest_dots(by_library: dict) -> dict:
     """Per shape, the ``dot_seconds`` of the dot library that ran it fastest one at a time
     (``by_library``: shape -> library -> ``dot_seconds``)."""
@@ -911,14 +923,7 @@ def value_shapes_text(
             ]
         )
     flops = value_cost["flops"]
-    # XLA's own dots run faster chained than one at a time, so the chain's fastest repeat
-    # (the dots alone with their biases, under any library) also caps the dots' time.
-    chains = [profiles["ablations"][ABLATION_DOTS_ALONE]] + [
-        timing
-        for (_, name), timing in profiles["libraries"]["timed"].items()
-        if name == ABLATION_DOTS_ALONE
-    ]
-    chained_s = min(timing.best for timing in chains)
+    chained_s = chained_dots_seconds(profiles)
     shapes_s, _ = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak)
     dots_s, bound = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak, chained_s)
     shipped_dots_s = sum(n * shipped[shape][ONE_AT_A_TIME] for shape, n in uses.items())
@@ -1140,6 +1145,7 @@ def library_verdict(
     if shipped_s <= goal_s:
         return ""
     timed, same = libraries["timed"], libraries["same"]
+    shipped_alone_s = libraries["default"][ABLATION_DOTS_ALONE].median
     alone = {s: timed[s, ABLATION_DOTS_ALONE].median for s in OTHER_LIBRARIES}
     whole = {s: timed[s, PASS_AS_SHIPPED].median for s in OTHER_LIBRARIES}
     text = " Other kernels run the same dots at other rates: " + "; ".join(
@@ -1154,9 +1160,13 @@ def library_verdict(
             ". So the model's matmul shapes do not bind the goal: under "
             f"*{quickest}* the dots alone and the pass's transcendentals at their ceiling "
             f"take {fmt_ms(alone[quickest] + transcendentals_s)}, within the goal's "
-            f"{fmt_ms(goal_s)}. What stands between the pass and its goal is its kernels: "
-            "YNNPACK's dots as the pass chains them (one at a time they are faster on most "
-            "shapes: the shape table above), and the work between the dots."
+            f"{fmt_ms(goal_s)}."
+            + (
+                " What stands between the pass and its goal is its kernels: YNNPACK's dots, "
+                f"which took this chain {fmt_ms(shipped_alone_s)}, and the work between the dots."
+                if shipped_alone_s > alone[quickest]
+                else " What stands between the pass and its goal is the work between the dots."
+            )
         )
     else:
         text += (
@@ -1446,7 +1456,7 @@ def render(
         f"{binds_of[name_of('RAY-TOLD plan')]} binds RAY-TOLD, the "
         f"{binds_of[name_of('MPPI plan')]} binds MPPI. MPPI runs at {mp_b / mp:.0%} of its "
         f"roofline speed and RAY-TOLD at {rt_b / rt:.0%}. With the value pass at the matmul "
-        f"rate of its own shapes (next goal), RAY-TOLD's bound is "
+        f"rate measured for its own shapes (next goal), RAY-TOLD's bound is "
         f"{fmt_ms(plan_bound_at_shapes)}, {plan_bound_at_shapes / mp_b:.1f}x MPPI's. "
         # RAY-TOLD runs all of MPPI's plan (the same K x H rollouts and weighting, from the same
         # code) and, after each rollout, a value pass: so its time is at least MPPI's plus the
@@ -1466,13 +1476,13 @@ def render(
         + f" Figure left: {rt / mp / GOAL_RATIO:.2f}x.",
         f"- RAY-TOLD plan ≤ {GOAL_PLAN_S * 1e3:.0f} ms: {verdict(rt <= GOAL_PLAN_S)} "
         f"({fmt_ms(rt)}). At the large-matmul ceiling its bound is {fmt_ms(rt_b)}. But the "
-        "model's matmuls are small. At the rates their own shapes reach (above), the "
-        f"{iterations} value passes alone need {fmt_ms(value_floor)}. Add the rollouts' and the "
-        "terminal casts' arithmetic at the compute ceilings "
+        "model's matmuls are small. At the fastest rates this run measured for their dots "
+        f"(above), the {iterations} value passes alone need {fmt_ms(value_floor)}. Add the "
+        "rollouts' and the terminal casts' arithmetic at the compute ceilings "
         f"({fmt_ms(iterations * sum(compute_of[name_of(f)] for f in physics))}) and u^π "
-        f"({fmt_ms(b('u^π'))}): each waits on the one before, so a plan cannot take less than "
-        f"**{fmt_ms(plan_floor)}** ({fmt_ms(plan_bound_at_shapes)} with the physics at their "
-        "bandwidth bounds). "
+        f"({fmt_ms(b('u^π'))}): each waits on the one before, so at those rates a plan cannot "
+        f"take less than **{fmt_ms(plan_floor)}** ({fmt_ms(plan_bound_at_shapes)} with the "
+        "physics at their bandwidth bounds). "
         + (
             "So the goal is out of reach: the matmul rate of the model's shapes binds "
             f"({value_floor / plan_floor:.0%} of the floor). The floor alone is "
@@ -1489,8 +1499,9 @@ def render(
         f"from its median; {value_frac_best:.1%} from its fastest of the {repeats} repeats, the "
         "statistic the ceiling is taken as"
         + split_text("fused value pass", f"{value_frac_split:.1%}")
-        + ", which a plan does not gain from: docs/roofline.md). With each dot at the rate its "
-        "shape reaches alone (fastest repeats, above), the pass can reach at most "
+        + ", which a plan does not gain from: docs/roofline.md). With its dots at the fastest "
+        "rate this run measured for them (above: each shape alone, or the chain of them), the "
+        "pass can reach at most "
         f"{value_c['flops'] / shapes['bound'] / mm_peak:.0%} of the ceiling "
         f"({fmt_ms(value_t)} "
         f"measured against a bound of {fmt_ms(shapes['bound'])}): "
@@ -1551,7 +1562,8 @@ def render(
         [
             f"XLA flags, the pin and the host devices: `{os.environ.get('XLA_FLAGS', '')}`. "
             f"Pieces: medians of {repeats} repeats; ceilings: the fastest of their {repeats} "
-            "(the most the machine was seen to do, so that every bound is a floor); every piece "
+            "(the most the machine was seen to do, so that a bound built on them errs low); "
+            "every piece "
             "and the ceilings timed round-robin in one process. Model: the shipped "
             f"`{info['ckpt']}` (MLP {info['model_cfg'].hidden_dim}, latent "
             f"{info['model_cfg'].latent_dim}, {info['model_cfg'].num_q} Q heads). FLOPs, "

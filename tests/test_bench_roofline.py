@@ -76,6 +76,24 @@ def test_the_bound_takes_each_shape_at_its_fastest_dot_library() -> None:
     )
 
 
+def test_the_chained_dots_take_the_fastest_repeat_under_any_library() -> None:
+    from common import Timing
+
+    br = bench_roofline
+    reduce_only, no_ynn = br.OTHER_LIBRARIES
+    profiles = {
+        "ablations": {br.ABLATION_DOTS_ALONE: Timing([5e-3, 4e-3, 6e-3], [0.0] * 3)},
+        "libraries": {
+            "timed": {
+                (reduce_only, br.ABLATION_DOTS_ALONE): Timing([3.5e-3, 3.2e-3], [0.0] * 2),
+                (no_ynn, br.ABLATION_DOTS_ALONE): Timing([3.4e-3, 3.3e-3], [0.0] * 2),
+                (reduce_only, br.PASS_AS_SHIPPED): Timing([1e-3], [0.0]),  # not a chain of dots
+            }
+        },
+    }
+    assert br.chained_dots_seconds(profiles) == 3.2e-3  # a fastest repeat, not a median
+
+
 def test_dot_seconds_subtracts_the_call_overhead_and_falls_back_only_below_zero() -> None:
     from common import Timing
 
@@ -345,9 +363,16 @@ def test_library_lines_and_verdict_name_the_kernels_that_stand_between() -> None
     )
     assert "the model's matmul shapes do not bind the goal" in text
     assert "the pass's transcendentals at their ceiling take 4.5 ms, within the goal's 6 ms" in text
+    assert "YNNPACK's dots, which took this chain 5 ms, and the work between the dots." in text
     assert "No setting brings the whole pass to the goal; the fastest is " in text
     assert f"*{reduce_only}* (the RAY-TOLD plan 16 ms, 1.25x the default's speed)." in text
     assert "moves RAY-TOLD's floats: its plans would no longer match" in text
+    # the shipped dots already as fast as XLA's own: only the work between them is named
+    libs["default"][br.ABLATION_DOTS_ALONE].seconds[:] = [4e-3]
+    assert "stands between the pass and its goal is the work between the dots." in verdict(
+        8e-3, libs
+    )
+    libs["default"][br.ABLATION_DOTS_ALONE].seconds[:] = [5e-3]
     # no setting meets the goal, and the fastest keeps the plan's floats
     libs["same"][reduce_only, br.RAYTOLD_PLAN] = True
     assert verdict(8e-3, libs).endswith(f"RAY-TOLD's floats stay the same under *{reduce_only}*.")
