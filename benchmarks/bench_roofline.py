@@ -923,12 +923,14 @@ def value_shapes_text(
             ]
         )
     flops = value_cost["flops"]
+
+    def summed(per_shape: dict, form: str = ONE_AT_A_TIME) -> float:  # the pass's dots, s
+        return sum(n * per_shape[shape][form] for shape, n in uses.items())
+
     chained_s = chained_dots_seconds(profiles)
-    shapes_s, _ = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak)
     dots_s, bound = bound_at_shapes(uses, fastest, value_cost, mm_peak, tr_peak, chained_s)
-    shipped_dots_s = sum(n * shipped[shape][ONE_AT_A_TIME] for shape, n in uses.items())
-    own_dots_s = sum(n * own[shape][ONE_AT_A_TIME] for shape, n in uses.items())
-    side_s = sum(n * shipped[shape][SIDE_BY_SIDE] for shape, n in uses.items())
+    shapes_s, shipped_dots_s, own_dots_s = summed(fastest), summed(shipped), summed(own)
+    side_s = summed(shipped, SIDE_BY_SIDE)
     dot_kernels = [k for k in kernels if k.matmul]
     rest = [k for k in kernels if not k.matmul]
     in_dots, in_rest = sum(k.seconds for k in dot_kernels), sum(k.seconds for k in rest)
@@ -1072,7 +1074,7 @@ def ablation_lines(at_ceiling_s: float, shipped: Timing, ablations: dict) -> lis
             f"{at_ceiling_s / timing.best:.1%}",
             f"{timing.cores_used:.2f}",
         ]
-        for label, timing in {"as `plan` runs it": shipped, **ablations}.items()
+        for label, timing in {PASS_AS_SHIPPED: shipped, **ablations}.items()
     ]
     return [
         "The same pass with less in it, timed round-robin with the pieces above: without its "
